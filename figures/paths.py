@@ -1,0 +1,115 @@
+"""Where the figures read from and write to, all rooted at the package (never the cwd).
+
+Also the one error a figure raises when an input it needs has not been made yet:
+:class:`MissingInput`, which names the file and the command that makes it, so
+``python -m figures.make_all`` can report it and go on with the other figures.
+
+Examples
+--------
+>>> from figures import paths
+>>> paths.OUT_DIR.relative_to(paths.REPO_ROOT).as_posix()
+'out/figures'
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "CACHE_DIR",
+    "DATA_DIR",
+    "MissingInput",
+    "OUT_DIR",
+    "PAPER_NUMBERS",
+    "REPO_ROOT",
+    "cache_file",
+    "require",
+]
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+REPO_ROOT = PACKAGE_DIR.parent
+DATA_DIR = REPO_ROOT / "data"  # shipped checkpoints, configs, histories
+OUT_DIR = REPO_ROOT / "out" / "figures"  # rendered figures and the numbers report (git-ignored)
+CACHE_DIR = REPO_ROOT / ".cache" / "figures"  # what prepare() computes (git-ignored)
+PAPER_NUMBERS = PACKAGE_DIR / "paper_numbers.toml"  # the paper's headline values, with sections
+
+
+class MissingInput(FileNotFoundError):
+    """An input file a figure needs does not exist yet.
+
+    Parameters
+    ----------
+    path : str or Path
+        The missing file.
+    command : str
+        The shell command that makes it.
+
+    Examples
+    --------
+    >>> err = MissingInput("data/student.safetensors", "python -m cabra_models train")
+    >>> str(err)
+    'missing input data/student.safetensors (make it with: python -m cabra_models train)'
+    """
+
+    def __init__(self, path: str | Path, command: str) -> None:
+        self.path = Path(path)
+        self.command = command
+        super().__init__(f"missing input {path} (make it with: {command})")
+
+
+def require(path: str | Path, command: str) -> Path:
+    """Return ``path`` if it exists, else raise :class:`MissingInput` naming ``command``.
+
+    Parameters
+    ----------
+    path : str or Path
+        A file a figure's ``prepare()`` reads.
+    command : str
+        The shell command that makes it.
+
+    Returns
+    -------
+    Path
+
+    Examples
+    --------
+    >>> require(PAPER_NUMBERS, "shipped with the package").name
+    'paper_numbers.toml'
+    """
+    path = Path(path)
+    if not path.exists():
+        raise MissingInput(path, command)
+    return path
+
+
+def cache_file(name: str, config: dict[str, Any], cache_dir: Path | None = None,
+               suffix: str = ".npz") -> Path:
+    """Cache path for ``name`` keyed by a hash of ``config``: change a parameter, get a new file.
+
+    Parameters
+    ----------
+    name : str
+        Figure name, e.g. ``"fig1"``.
+    config : dict
+        JSON-serialisable parameters the cached result depends on.
+    cache_dir : Path, optional
+        Defaults to :data:`CACHE_DIR`.
+    suffix : str
+        File extension.
+
+    Returns
+    -------
+    Path
+
+    Examples
+    --------
+    >>> a = cache_file("fig1", {"n": 200}, Path("/tmp"))
+    >>> b = cache_file("fig1", {"n": 100}, Path("/tmp"))
+    >>> a != b and a.name.startswith("fig1-")
+    True
+    """
+    key = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:12]
+    return Path(cache_dir or CACHE_DIR) / f"{name}-{key}{suffix}"

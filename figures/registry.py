@@ -1,0 +1,129 @@
+"""Every figure that ``python -m figures.make_all`` renders, in order.
+
+A figure is a module ``figures/figN_name.py`` with three functions:
+
+``prepare(cache_dir=None, refresh=False) -> data``
+    Computes (or loads from the cache) everything the figure shows. It raises
+    :class:`figures.paths.MissingInput` (use :func:`figures.paths.require`) when a checkpoint or
+    rollout it needs has not been made, naming the command that makes it.
+``draw(data) -> matplotlib.figure.Figure``
+    Only plots, one ``panel_x(ax, data)`` function per panel, inside
+    :func:`figures.style.figure_style`.
+``numbers(data) -> list[figures.numbers.Number]``
+    Its headline numbers, each naming the paper's value by ``paper_id`` where there is one.
+
+Adding a figure is one module plus one line in :data:`FIGURES` below::
+
+    # figures/fig5_dsa_subspaces.py
+    from figures.paths import DATA_DIR, require
+    from figures.numbers import Number
+
+    def prepare(cache_dir=None, refresh=False):
+        path = require(DATA_DIR / "student" / "weights.safetensors",
+                       "python -m cabra_models train --config student")
+        ...                         # compute, cache under cache_dir, return a dataclass
+    def draw(data): ...             # Figure with panel functions
+    def numbers(data):
+        return [Number("fig5_overlap_student", "fig5", "student overlap, off-diag mean",
+                       data.overlap_offdiag, "mean cos^2",
+                       paper_id="overlap_student_offdiag_mean")]
+
+    # and here:  FigureSpec("fig5", "figures.fig5_dsa_subspaces", "DSA and subspaces", fast=False)
+
+Modules are imported only when their figure is rendered, so a figure whose imports fail does not
+stop the others.
+
+Examples
+--------
+>>> [spec.name for spec in FIGURES]
+['fig1']
+>>> select(["fig1"])[0].title
+'Adapter banks as thalamocortical loops'
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from types import ModuleType
+from typing import Iterable, Sequence
+
+__all__ = ["FIGURES", "FigureSpec", "select"]
+
+
+@dataclass(frozen=True)
+class FigureSpec:
+    """One registered figure.
+
+    Parameters
+    ----------
+    name : str
+        Short name, used by ``--only`` and as the output file stem (``fig1``).
+    module : str
+        Dotted module path holding ``prepare``, ``draw`` and ``numbers``.
+    title : str
+        The paper's figure title, for logs.
+    fast : bool
+        Renders in seconds from what ships (CI renders these with ``--fast``).
+
+    Examples
+    --------
+    >>> spec = FigureSpec("fig1", "figures.fig1_thalamocortical", "demo")
+    >>> callable(spec.load().prepare)
+    True
+    """
+
+    name: str
+    module: str
+    title: str
+    fast: bool = True
+
+    def load(self) -> ModuleType:
+        """Import the figure's module and check it has ``prepare``, ``draw`` and ``numbers``."""
+        mod = importlib.import_module(self.module)
+        missing = [f for f in ("prepare", "draw", "numbers") if not callable(getattr(mod, f, None))]
+        if missing:
+            raise TypeError(f"figure {self.name}: module {self.module} lacks {missing}")
+        return mod
+
+
+FIGURES: tuple[FigureSpec, ...] = (
+    FigureSpec("fig1", "figures.fig1_thalamocortical", "Adapter banks as thalamocortical loops"),
+    # Fig 2 of the paper is a schematic of the architecture only and is not rendered here.
+    # Next: fig3 behavior, fig4 linear, fig5 dsa-subspaces, fig6 transfer, figS1..figS4.
+)
+
+
+def select(names: Iterable[str] | None = None, registry: Sequence[FigureSpec] = FIGURES,
+           fast_only: bool = False) -> list[FigureSpec]:
+    """The registered figures named in ``names`` (all when ``None``), in registry order.
+
+    Parameters
+    ----------
+    names : iterable of str, optional
+        Figure names; an unknown name raises ``KeyError`` listing the known ones.
+    registry : sequence of FigureSpec
+        Defaults to :data:`FIGURES`.
+    fast_only : bool
+        Keep only figures marked ``fast``.
+
+    Returns
+    -------
+    list of FigureSpec
+
+    Examples
+    --------
+    >>> select(["fig1"], fast_only=True)[0].name
+    'fig1'
+    """
+    specs = list(registry)
+    if names is not None:
+        wanted = list(dict.fromkeys(names))
+        known = {s.name for s in specs}
+        unknown = [n for n in wanted if n not in known]
+        if unknown:
+            raise KeyError(f"unknown figure(s) {unknown}; registered: {sorted(known)}")
+        specs = [s for s in specs if s.name in wanted]
+    if fast_only:
+        specs = [s for s in specs if s.fast]
+    return specs
