@@ -89,6 +89,11 @@ def test_figure8_crosses_reach_line_at_middle_of_each_half(name):
     for half in (side[:, 1:50], side[:, 52:101]):
         flips = np.diff(np.sign(np.round(half, 12)), axis=1) != 0
         assert flips.sum(1).tolist() == [2] * 32  # into zero at 25, out of it after
+    # the return half mirrors the outward half across the reach line: the two loops of an 8,
+    # not a retrace (return sample i and outward sample 50 - i lie at the same reach distance)
+    np.testing.assert_allclose(along[:, 51:], along[:, 50::-1], atol=1e-12)
+    np.testing.assert_allclose(side[:, 51:], -side[:, 50::-1], atol=1e-12)
+    assert (np.abs(side[:, 51 + 12]) > 0.1).all()
 
 
 @pytest.mark.parametrize("name", tasks.FULL_TASKS)
