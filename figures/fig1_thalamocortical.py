@@ -26,20 +26,24 @@ Choices where the paper is silent
 ---------------------------------
 - ``N = 200`` cortical units, ``tau = 10 ms``, frequencies 2, 4, 6, 8 Hz, ``seed = 0``.
 - ``J0_ij ~ N(0, g^2 / N)`` with gain ``g = 0.8``, not 1: at ``g = 1`` the bulk of the spectrum
-  reaches ``Re = 1`` (for seed 0 the bare cortex has an eigenvalue at ``Re ~ 1.05``, i.e. it is
-  unstable on its own), so the placed pair would not be the only surviving mode. With
-  ``g = 0.8`` the largest real part among the non-placed eigenvalues of every motif is about
-  0.84, so the rest decays with time constant ``<= tau / 0.16 ~ 60 ms``.
+  reaches ``Re = 1``, and after the rank-one perturbation some other eigenvalue sits at or past
+  the line (with this construction, seeds 0, 1, 2 give a largest non-placed ``Re`` of 0.97,
+  1.007 and 0.995), so the placed pair would not be the only mode that survives. With
+  ``g = 0.8`` it is at most 0.78 over the four motifs (reported as ``fig1_max_real_rest``), so
+  every other mode decays with time constant ``<= tau / 0.22 ~ 45 ms``. :func:`compute` raises
+  if any motif breaks this.
 - ``u_k``: independent random unit vectors (only their direction matters; ``v_k`` scales
   inversely). ``v_k``: the minimum-norm solution. Readout ``r`` and initial state ``h0``: random
   unit vectors. All four come from independent streams of one ``numpy.random.SeedSequence``.
 - Simulation: the exact propagator ``expm((J - I) dt / tau)`` with ``dt = 1 ms`` for 4.5 s. The
   first 0.5 s is transient; the frequency of each trace is measured on the remaining 4 s (FFT
-  bin 0.25 Hz), both as the largest FFT bin and by quadratic peak interpolation.
+  bin 0.25 Hz, so the four targets fall on bins), both as the largest FFT bin and by quadratic
+  peak interpolation.
 - Panel C shows the second after the transient (0.5-1.5 s after motif onset; the decaying
   modes dominate the first ~0.3 s from a random ``h0``); the four motifs are shown as separate
-  traces (not switched in sequence). Because the placed modes sit exactly on ``Re = 1``, each oscillation is marginally
-  stable: its amplitude is constant, set by ``h0``'s projection on the mode.
+  traces (not switched in sequence). Because the placed modes sit exactly on ``Re = 1``, each
+  oscillation is marginally stable: its amplitude is constant, set by ``h0``'s projection on
+  the mode.
 
 Examples
 --------

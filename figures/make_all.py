@@ -215,8 +215,9 @@ def main(argv: Sequence[str] | None = None, registry: Sequence[FigureSpec] = FIG
     """
     parser = _parser(registry)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO,
-                        format="%(levelname)s %(message)s", force=True)
+    level = logging.WARNING if args.quiet else logging.INFO
+    logging.basicConfig(level=level, format="%(levelname)s %(message)s")  # no-op if configured
+    logging.getLogger("figures").setLevel(level)
     if args.list:
         for s in registry:
             log.warning("%-6s %-5s %s", s.name, "fast" if s.fast else "slow", s.title)

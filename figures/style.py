@@ -21,7 +21,6 @@ from pathlib import Path
 from typing import Iterator, Sequence
 
 import matplotlib as mpl
-import seaborn as sns
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
@@ -80,6 +79,8 @@ def figure_style() -> Iterator[None]:
     >>> mpl.rcParams["font.size"] == before
     True
     """
+    import seaborn as sns  # imported when drawing, not when the registry is read
+
     rc = {**sns.axes_style("ticks"), **sns.plotting_context("paper"), **_RC}
     with mpl.rc_context(rc):
         yield
@@ -93,6 +94,8 @@ def motif_colors(k: int) -> list[tuple[float, float, float]]:
     >>> len(motif_colors(4))
     4
     """
+    import seaborn as sns
+
     return list(sns.color_palette("colorblind", k))
 
 
