@@ -79,6 +79,7 @@ __all__ = ["Fig1Config", "Fig1Data", "draw", "numbers", "panel_eigenvalues", "pa
 
 log = logging.getLogger(__name__)
 NAME = "fig1"
+CACHE_VERSION = 1  # bump when compute() changes what it returns for the same config
 
 
 @dataclass(frozen=True)
@@ -243,7 +244,7 @@ def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False,
     >>> d.targets.size
     4
     """
-    path = cache_file(NAME, asdict(config), cache_dir)
+    path = cache_file(NAME, {**asdict(config), "version": CACHE_VERSION}, cache_dir)
     if use_cache and not refresh and path.exists():
         log.debug("fig1: cache %s", path)
         return Fig1Data.load(path)

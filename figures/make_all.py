@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -152,7 +153,9 @@ def render_all(specs: Sequence[FigureSpec], out_dir: Path = OUT_DIR, cache_dir: 
     out_dir = Path(out_dir)
     outcomes = []
     with logging_redirect_tqdm():
-        bar = tqdm(specs, desc="figures", unit="fig", disable=not progress, leave=False)
+        # disable=None: no bar when stderr is not a terminal (CI logs stay clean)
+        bar = tqdm(specs, desc="figures", unit="fig", disable=None if progress else True,
+                   leave=False)
         for spec in bar:
             bar.set_postfix_str(spec.name)
             o = render(spec, out_dir, cache_dir, refresh, formats)
@@ -166,7 +169,7 @@ def render_all(specs: Sequence[FigureSpec], out_dir: Path = OUT_DIR, cache_dir: 
                 log.error("%-6s FAILED: %s", o.name, o.message)
     status = {o.name: o.status if o.ok else f"{o.status}: {o.message}" for o in outcomes}
     rows = build_report([n for o in outcomes for n in o.numbers], status=status)
-    md, js = write_report(rows, out_dir)
+    md, js = write_report(rows, out_dir, status)
     log.info("numbers report -> %s, %s", md, js)
     return outcomes
 
@@ -210,7 +213,8 @@ def main(argv: Sequence[str] | None = None, registry: Sequence[FigureSpec] = FIG
 
     Examples
     --------
-    >>> main(["--list", "--quiet"])
+    >>> main(["--list"])
+    fig1   fast  Adapter banks as thalamocortical loops
     0
     """
     parser = _parser(registry)
@@ -219,8 +223,8 @@ def main(argv: Sequence[str] | None = None, registry: Sequence[FigureSpec] = FIG
     logging.basicConfig(level=level, format="%(levelname)s %(message)s")  # no-op if configured
     logging.getLogger("figures").setLevel(level)
     if args.list:
-        for s in registry:
-            log.warning("%-6s %-5s %s", s.name, "fast" if s.fast else "slow", s.title)
+        sys.stdout.write("".join(f"{s.name:<6} {'fast' if s.fast else 'slow':<5} {s.title}\n"
+                                 for s in registry))
         return 0
     names = None if args.only is None else [n for a in args.only for n in a.split(",") if n]
     try:

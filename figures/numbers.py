@@ -213,16 +213,24 @@ def to_markdown(rows: list[dict[str, Any]]) -> str:
     lines = [head, "|" + "---|" * 8]
     for r in rows:
         what = r["what"] + (f" ({r['note']})" if r["note"] else "")
-        lines.append(
-            f"| {r['figure']} | {r['id']} | {what} | {format_value(r['ours'])} | "
-            f"{format_value(r['paper'], r['approx'])} | {r['unit']} | {r['section']} | "
-            f"{r['status']} |"
-        )
+        cells = [r["figure"], r["id"], what, format_value(r["ours"]),
+                 format_value(r["paper"], r["approx"]), r["unit"], r["section"], r["status"]]
+        lines.append("| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |")
     return "\n".join(lines)
 
 
-def write_report(rows: list[dict[str, Any]], out_dir: Path) -> tuple[Path, Path]:
+def write_report(rows: list[dict[str, Any]], out_dir: Path,
+                 status: Mapping[str, str] | None = None) -> tuple[Path, Path]:
     """Write ``numbers.md`` and ``numbers.json`` into ``out_dir``.
+
+    Parameters
+    ----------
+    rows : list of dict
+        From :func:`build_report`.
+    out_dir : Path
+        Output folder.
+    status : mapping, optional
+        Figure name -> ``"rendered"`` or why not; listed above the table.
 
     Examples
     --------
@@ -235,10 +243,12 @@ def write_report(rows: list[dict[str, Any]], out_dir: Path) -> tuple[Path, Path]
     out_dir.mkdir(parents=True, exist_ok=True)
     md = out_dir / "numbers.md"
     js = out_dir / "numbers.json"
+    figs = "".join(f"- {name}: {why}\n" for name, why in (status or {}).items())
     md.write_text(
         "# Headline numbers: ours beside the paper's\n\n"
         "Written by `python -m figures.make_all`. `~` marks values the paper gives as "
-        "approximate; — means the paper states no value.\n\n" + to_markdown(rows) + "\n",
+        "approximate; — means the paper states no value.\n\n"
+        + (f"Figures this run:\n{figs}\n" if figs else "") + to_markdown(rows) + "\n",
         encoding="utf-8",
     )
     js.write_text(json.dumps(rows, indent=1, ensure_ascii=False) + "\n", encoding="utf-8")

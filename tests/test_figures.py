@@ -202,7 +202,11 @@ def test_numbers_report_puts_ours_beside_the_paper(tmp_path):
     assert "missing input" in by_id["student_compound_hand_l1"]["status"]
     assert by_id["transfer_twopetal_student"]["status"] == "fig6 not registered yet"
     md, js = numbers.write_report(rows, tmp_path)
-    assert "| fig1 | fig1_x |" in md.read_text() and "| — |" in md.read_text()
+    text = md.read_text()
+    assert "| fig1 | fig1_x |" in text and "| — |" in text
+    assert "\\|dlambda\\|" in text  # a pipe inside a cell is escaped: 8 columns every row
+    assert all(line.replace("\\|", "").count("|") == 9 for line in text.splitlines()
+               if line.startswith("| "))
     assert json.loads(js.read_text()) == rows
     with pytest.raises(ValueError, match="paper_id"):
         numbers.build_report([numbers.Number("a", "fig1", "w", 1.0, "u", paper_id="nope")], paper)
