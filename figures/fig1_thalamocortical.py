@@ -336,6 +336,8 @@ def panel_eigenvalues(ax: Axes, data: Fig1Data) -> None:
             ha="left")
     th = np.linspace(0, 2 * np.pi, 200)
     ax.plot(c.gain * np.cos(th), c.gain * np.sin(th), color="0.75", lw=0.5, ls=":", zorder=0)
+    ax.text(-c.gain * 0.74, -c.gain * 0.74, rf"$|\lambda| = {c.gain:g}$", fontsize=6,
+            color="0.5", ha="right", va="top")
     for k, col in enumerate(colors):
         ev = data.eig_motif[k]
         ax.scatter(ev.real, ev.imag, s=1.5, color=col, alpha=0.3, lw=0, zorder=1)
