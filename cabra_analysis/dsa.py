@@ -1,0 +1,828 @@
+"""Dynamical Similarity Analysis (DSA), exact and fast, with dsa-metric as a backend.
+
+DSA (Ostrow et al. 2023) compares two dynamical systems through linear operators
+fitted to delay-embedded data. This module computes exactly what dsa-metric 2.0.2
+computes (see ``REFERENCE.md`` section 5), in float64, and solves its Procrustes
+problem over the whole orthogonal group:
+
+1. optional PCA reduction of each system to ``n_components`` dims (centred per
+   system over trials and time, as sklearn's PCA does);
+2. delay embedding with ``n_delays`` blocks ``delay_interval`` steps apart, newest
+   block first, rows stacked trial by trial, no centring (the Hankel matrix ``H``:
+   ``trials * T'`` rows, ``n_delays * features`` columns,
+   ``T' = T - (n_delays - 1) * delay_interval``). The paper's "lag p=90" is
+   ``n_delays=90, delay_interval=1``;
+3. the HAVOK operator: ``H^T = U S V^T``, within each trial ``V-`` and ``V+`` are
+   ``V`` without its last and first row, first ``rank`` columns kept, and
+   ``A_v = [(V-^T V- + lamb I)^-1 V-^T V+]^T`` with ``lamb = 1e-8``. ``A_v`` is
+   defined up to ``D A_v D`` (``D = diag(+-1)``, the signs of singular vectors):
+   compare eigenvalues or distances, never entries;
+4. the score between two operators, after scaling each to unit Frobenius norm:
+   ``"euclidean"`` ``min_C ||A - C B C^T||_F`` over all orthogonal ``C`` (both
+   determinant components), ``"angular"`` ``arccos(<A, C B C^T>)`` at the same ``C``;
+   ``"wasserstein"`` (dsa-metric's default) is the squared 2-Wasserstein distance
+   between the eigenvalue sets of the *unnormalised* operators, as points in the
+   plane with uniform weights, the smaller set zero-padded, no square root.
+
+How it is computed: ``H^T H`` comes from the lagged covariances of the data with a
+Toeplitz recursion (never forming ``H``), its top ``rank`` eigenvectors give ``U``,
+and ``V = H U S^-1`` is accumulated block by block. The Procrustes problem is solved
+by a Riemannian L-BFGS on O(r) in float64 (left-trivialised, Cayley retraction)
+started from closed-form alignments (eigenvectors of ``A + A^T``, ``A^T A``,
+``A A^T`` and the identity, with signs chosen greedily) in both determinant
+components. For ``A = P B P^T`` the start is already exact.
+
+What the paper's numbers may carry: the paper computed DSA with dsa-metric, which
+optimises ``C`` with Adam through a Cayley map from a random start (1500 steps,
+float32, no seed). The Cayley map reaches no orthogonal matrix with eigenvalue -1,
+so sign flips of singular vectors (which any change of the data's basis produces)
+are out of its reach: for a rollout and a copy with rotated observations it returns
+~0.13 where the true distance is ~1e-5, and on different systems it stops 1e-4 to
+2e-4 above the minimum. Distances from the paper are therefore upper bounds that may
+be inflated, most where the systems are most alike. ``backend="dsa-metric"`` gives
+the package's own numbers through the same call.
+
+Example
+-------
+>>> import numpy as np
+>>> from cabra_analysis import dsa
+>>> rng = np.random.default_rng(0)
+>>> X = rng.standard_normal((4, 60, 3)).cumsum(axis=1)  # (trials, time, features)
+>>> d = dsa.compare({"a": X, "b": X[:, :, ::-1]}, n_delays=5, rank=10, progress=False)
+>>> d.dims
+('task', 'task_other')
+>>> float(d.sel(task="a", task_other="b")) < 1e-6  # relabelled features: same dynamics
+True
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import scipy.fft
+import scipy.linalg
+import xarray as xr
+from numpy.lib.stride_tricks import sliding_window_view
+from scipy.optimize import linear_sum_assignment
+
+from . import dims
+from ._checks import as_trials, check_finite, check_int, to_numpy
+from ._version import cabra_version
+
+__all__ = [
+    "SCORE_METHODS",
+    "BACKENDS",
+    "HavokOperator",
+    "delay_embed",
+    "hankel_gram",
+    "fit_operator",
+    "operator_distance",
+    "compare",
+]
+
+SCORE_METHODS = ("euclidean", "angular", "wasserstein")
+BACKENDS = ("cabra", "dsa-metric")
+DEFAULT_LAMB = 1e-8
+
+
+# --------------------------------------------------------------------------------------
+# delay embedding and the HAVOK operator
+# --------------------------------------------------------------------------------------
+def _check_delays(n_time: int, n_delays: int, delay_interval: int, min_rows: int = 2) -> int:
+    n_delays = check_int(n_delays, "n_delays")
+    delay_interval = check_int(delay_interval, "delay_interval")
+    span = (n_delays - 1) * delay_interval
+    if n_time - span < min_rows:
+        raise ValueError(
+            f"n_delays={n_delays} with delay_interval={delay_interval} needs at least "
+            f"{span + min_rows} time steps (a window of {span + 1} steps and {min_rows - 1} "
+            f"step(s) to predict), got {n_time}"
+        )
+    return n_time - span
+
+
+def delay_embed(X: Any, n_delays: int, delay_interval: int = 1) -> np.ndarray:
+    """Delay-embed trials into the Hankel layout dsa-metric uses.
+
+    Row ``(k, t)`` is ``[x_{k,t+(p-1)tau}, ..., x_{k,t+tau}, x_{k,t}]`` (newest block
+    first) with ``p = n_delays`` and ``tau = delay_interval``; no centring.
+
+    Parameters
+    ----------
+    X : array_like, shape (trials, time, features) or (time, features)
+        Data; torch tensors are accepted.
+    n_delays : int
+        Number of delay blocks ``p``.
+    delay_interval : int, default 1
+        Steps between blocks ``tau``.
+
+    Returns
+    -------
+    numpy.ndarray, shape (trials, time - (p - 1) * tau, p * features)
+        A new array (the input is not modified).
+
+    Example
+    -------
+    >>> import numpy as np
+    >>> x = np.arange(5.0).reshape(5, 1)
+    >>> delay_embed(x, n_delays=2)[0]
+    array([[1., 0.],
+           [2., 1.],
+           [3., 2.],
+           [4., 3.]])
+    """
+    X = as_trials(X, "X")
+    n_trials, n_time, n_feat = X.shape
+    t_emb = _check_delays(n_time, n_delays, delay_interval, min_rows=1)
+    span = (n_delays - 1) * delay_interval
+    win = sliding_window_view(X, span + 1, axis=1)  # (K, T', N, span+1), a view
+    blocks = win[..., ::-1][..., ::delay_interval]  # (K, T', N, p), newest first
+    return np.ascontiguousarray(blocks.transpose(0, 1, 3, 2)).reshape(
+        n_trials, t_emb, n_delays * n_feat
+    )
+
+
+def hankel_gram(X: Any, n_delays: int, delay_interval: int = 1) -> np.ndarray:
+    """``H^T H`` of the Hankel matrix without forming ``H``.
+
+    Uses lagged covariances and the recursion
+    ``G[u+1, v+1] = G[u, v] + (terms entering) - (terms leaving the window)`` over
+    blocks, so the cost is ``O(p K T N^2 + p^2 N^2 K tau)`` instead of
+    ``O(K T p^2 N^2)``.
+
+    Parameters
+    ----------
+    X : array_like, shape (trials, time, features) or (time, features)
+        Data.
+    n_delays, delay_interval : int
+        As in :func:`delay_embed`.
+
+    Returns
+    -------
+    numpy.ndarray, shape (p * features, p * features)
+        Equal to ``H.T @ H`` with ``H = delay_embed(X, ...).reshape(-1, p * features)``.
+
+    Example
+    -------
+    >>> import numpy as np
+    >>> X = np.random.default_rng(0).standard_normal((3, 20, 2))
+    >>> H = delay_embed(X, 4).reshape(-1, 8)
+    >>> bool(np.allclose(hankel_gram(X, 4), H.T @ H))
+    True
+    """
+    X = as_trials(X, "X")
+    return _hankel_gram(X, check_int(n_delays, "n_delays"), check_int(delay_interval, "delay_interval"))
+
+
+def _hankel_gram(X: np.ndarray, p: int, tau: int) -> np.ndarray:
+    K, T, N = X.shape
+    t_emb = _check_delays(T, p, tau, min_rows=1)
+    # Gu[u, v] = sum_{k, t < T'} x_{k, t + u tau} x_{k, t + v tau}^T, offsets in steps of tau.
+    # First block row: lagged covariances over the window t < T', by FFT (no wrap-around
+    # because t + lag <= T - 1 < L).
+    L = scipy.fft.next_fast_len(T, real=True)
+    xf = scipy.fft.rfft(X, n=L, axis=1)  # (K, F, N)
+    xf_win = scipy.fft.rfft(X[:, :t_emb], n=L, axis=1)
+    cross = np.matmul(np.conj(xf_win).transpose(1, 2, 0), xf.transpose(1, 0, 2))  # (F, N, N)
+    lagged = scipy.fft.irfft(cross, n=L, axis=0)  # (L, N, N): sum_t x_t^T x_{t + l}
+    Gu = np.empty((p, N, p, N))
+    Gu[0] = lagged[: (p - 1) * tau + 1: tau].transpose(1, 0, 2)
+    if p > 1:
+        span = (p - 1) * tau
+        # rows (k, s) with s < tau, columns (u, n) for u < p - 1
+        e0 = X[:, :span].reshape(K, p - 1, tau, N).transpose(0, 2, 1, 3).reshape(K * tau, -1)
+        e1 = X[:, t_emb:t_emb + span].reshape(K, p - 1, tau, N).transpose(0, 2, 1, 3).reshape(K * tau, -1)
+        delta = (e1.T @ e1 - e0.T @ e0).reshape(p - 1, N, p - 1, N)
+        for u in range(1, p):
+            Gu[u, :, 0, :] = Gu[0, :, u, :].T
+            Gu[u, :, 1:, :] = Gu[u - 1, :, :-1, :] + delta[u - 1]
+    # Hankel block i has offset (p - 1 - i) tau: reverse both block axes
+    G = Gu[::-1, :, ::-1, :].reshape(p * N, p * N)
+    G = 0.5 * (G + G.T)
+    return np.ascontiguousarray(G)
+
+
+@dataclass(frozen=True)
+class HavokOperator:
+    """A fitted HAVOK operator ``A_v`` and what it was fitted with.
+
+    Attributes
+    ----------
+    A_v : numpy.ndarray, shape (rank, rank)
+        The compared matrix, ``v_{t+1} ~ A_v v_t`` in right-singular-vector coordinates.
+    singular_values : numpy.ndarray, shape (rank,)
+        The leading singular values of the Hankel matrix.
+    n_delays, delay_interval, rank : int
+        Embedding and truncation.
+    lamb : float
+        Ridge.
+    components : numpy.ndarray or None, shape (features, n_components)
+        The PCA basis when the data were reduced, else ``None``.
+
+    Example
+    -------
+    >>> import numpy as np
+    >>> X = np.random.default_rng(0).standard_normal((2, 40, 3))
+    >>> op = fit_operator(X, n_delays=3, rank=6)
+    >>> op.A_v.shape, op.eigenvalues.shape
+    ((6, 6), (6,))
+    """
+
+    A_v: np.ndarray
+    singular_values: np.ndarray
+    n_delays: int
+    delay_interval: int
+    rank: int
+    lamb: float
+    components: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def eigenvalues(self) -> np.ndarray:
+        """Eigenvalues of ``A_v`` (complex, unsorted)."""
+        return np.linalg.eigvals(self.A_v)
+
+
+def _pca_reduce(X: np.ndarray, n_components: int) -> tuple[np.ndarray, np.ndarray]:
+    K, T, N = X.shape
+    n_components = check_int(n_components, "n_components")
+    if n_components > N:
+        raise ValueError(
+            f"n_components={n_components} is larger than the number of features {N}"
+        )
+    flat = X.reshape(-1, N)
+    centred = flat - flat.mean(axis=0)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    W = vt[:n_components].T  # (N, m)
+    return (centred @ W).reshape(K, T, n_components), W
+
+
+def fit_operator(
+    X: Any,
+    n_delays: int = 1,
+    delay_interval: int = 1,
+    rank: int | None = None,
+    n_components: int | None = None,
+    lamb: float = DEFAULT_LAMB,
+    *,
+    time_dim: str = dims.TIME,
+    feature_dim: str = dims.UNIT,
+) -> HavokOperator:
+    """Fit the HAVOK operator ``A_v`` exactly as dsa-metric 2.0.2 defines it, in float64.
+
+    Parameters
+    ----------
+    X : array_like or xarray.DataArray
+        (trials, time, features) or (time, features); numpy, torch, or a DataArray with
+        ``time_dim`` and ``feature_dim`` (its other dims are stacked into trials).
+    n_delays : int, default 1
+        Number of delay blocks (the paper's lag p=90 is ``n_delays=90``).
+    delay_interval : int, default 1
+        Steps between delay blocks.
+    rank : int or None, default None
+        Columns of ``V`` kept; ``None`` keeps all ``n_delays * features``. A rank larger
+        than the embedding is an error (dsa-metric clips it silently).
+    n_components : int or None, default None
+        If given, PCA-reduce the data (centred) to this many dims first.
+    lamb : float, default 1e-8
+        Ridge of the regression, as dsa-metric.
+    time_dim, feature_dim : str
+        Dim names for DataArray input.
+
+    Returns
+    -------
+    HavokOperator
+
+    Example
+    -------
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(1)
+    >>> A = np.array([[0.9, -0.2], [0.2, 0.9]])           # a damped rotation
+    >>> x = np.zeros((300, 2)); x[0] = 1.0
+    >>> for t in range(299): x[t + 1] = A @ x[t]
+    >>> op = fit_operator(x, n_delays=1, rank=2)
+    >>> np.sort_complex(op.eigenvalues).round(6)
+    array([0.9-0.2j, 0.9+0.2j])
+    """
+    data = as_trials(X, "X", time_dim, feature_dim)
+    components = None
+    if n_components is not None:
+        data, components = _pca_reduce(data, n_components)
+    K, T, N = data.shape
+    p = check_int(n_delays, "n_delays")
+    tau = check_int(delay_interval, "delay_interval")
+    t_emb = _check_delays(T, p, tau, min_rows=2)
+    n_cols = p * N
+    if rank is None:
+        rank = n_cols
+    rank = check_int(rank, "rank")
+    if rank > n_cols:
+        raise ValueError(
+            f"rank={rank} is larger than the embedding: n_delays * features = "
+            f"{p} * {N} = {n_cols}"
+        )
+    n_rows = K * t_emb
+    if rank > n_rows - K:
+        raise ValueError(
+            f"rank={rank} needs more embedded samples: {K} trial(s) x {t_emb - 1} "
+            f"transitions = {n_rows - K} < rank; use fewer delays or a lower rank"
+        )
+    if not np.isfinite(lamb) or lamb < 0:
+        raise ValueError(f"lamb: expected a finite non-negative float, got {lamb!r}")
+
+    G = _hankel_gram(data, p, tau)
+    evals, U = scipy.linalg.eigh(G, subset_by_index=[n_cols - rank, n_cols - 1], driver="evr")
+    evals, U = evals[::-1], U[:, ::-1]
+    top = max(evals[0], np.finfo(float).tiny)
+    if evals[-1] <= 1e-12 * top:
+        raise ValueError(
+            f"rank={rank} exceeds the numerical rank of the Hankel matrix (singular value "
+            f"{rank} is {np.sqrt(max(evals[-1], 0.0)):.2e} of {np.sqrt(top):.2e}); use a lower rank"
+        )
+    if evals[-1] < 1e-10 * top:
+        # the Gram matrix squares the condition number: use a thin SVD of H instead
+        H = delay_embed(data, p, tau).reshape(n_rows, n_cols)
+        _, s, vt = np.linalg.svd(H, full_matrices=False)
+        U = vt[:rank].T
+        s = s[:rank]
+    else:
+        s = np.sqrt(evals)
+
+    # V = H U S^-1: row (k, t) is sum_j x_{k, t + j tau} U_{p-1-j}, a correlation in time,
+    # computed by FFT (t + j tau <= T - 1 < L: no wrap-around).
+    L = scipy.fft.next_fast_len(T, real=True)
+    filt = np.zeros((L, N, rank))
+    filt[: (p - 1) * tau + 1: tau] = U.reshape(p, N, rank)[::-1]
+    xf = scipy.fft.rfft(data, n=L, axis=1).transpose(1, 0, 2)  # (F, K, N)
+    hf = np.conj(scipy.fft.rfft(filt, axis=0))  # (F, N, r)
+    V = scipy.fft.irfft(np.matmul(xf, hf), n=L, axis=0)[:t_emb].transpose(1, 0, 2)  # (K, T', r)
+    V /= s
+    v_minus = V[:, :-1].reshape(-1, rank)
+    v_plus = V[:, 1:].reshape(-1, rank)
+    gram = v_minus.T @ v_minus
+    gram[np.diag_indices_from(gram)] += lamb
+    A_v = np.linalg.solve(gram, v_minus.T @ v_plus).T
+    return HavokOperator(
+        A_v=A_v, singular_values=s, n_delays=p, delay_interval=tau, rank=rank,
+        lamb=float(lamb), components=components,
+    )
+
+
+# --------------------------------------------------------------------------------------
+# the Procrustes problem over O(r)
+# --------------------------------------------------------------------------------------
+def _skew(M: np.ndarray) -> np.ndarray:
+    return 0.5 * (M - M.T)
+
+
+def _cayley(W: np.ndarray) -> np.ndarray:
+    """Orthogonal ``(I - W/2)^-1 (I + W/2)`` for skew ``W``."""
+    eye = np.eye(W.shape[0])
+    return np.linalg.solve(eye - 0.5 * W, eye + 0.5 * W)
+
+
+def _best_signs(Ws: np.ndarray) -> np.ndarray:
+    """Signs ``d`` maximising ``d^T Ws d`` (symmetric ``Ws``): spectral start + greedy flips."""
+    n = Ws.shape[0]
+    if n == 1:
+        return np.ones(1)
+    _, vec = np.linalg.eigh(Ws)
+    d = np.where(vec[:, -1] >= 0, 1.0, -1.0)
+    off = Ws - np.diag(np.diag(Ws))
+    field_ = off @ d
+    for _ in range(4 * n):
+        gain = -4.0 * d * field_  # change of d^T Ws d when flipping d_i
+        i = int(np.argmax(gain))
+        if gain[i] <= 1e-15 * max(1.0, abs(d @ (Ws @ d))):
+            break
+        field_ -= 2.0 * d[i] * off[:, i]
+        d[i] = -d[i]
+    return d
+
+
+def _flip_cheapest(Ws: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """``d`` with the one sign flipped that loses least (moves to the other det component)."""
+    off = Ws - np.diag(np.diag(Ws))
+    loss = 4.0 * d * (off @ d)
+    d2 = d.copy()
+    i = int(np.argmin(loss))
+    d2[i] = -d2[i]
+    return d2
+
+
+def _starts(A: np.ndarray, B: np.ndarray) -> list[np.ndarray]:
+    """Closed-form starting points for ``max_C <A, C B C^T>``, both det components."""
+    n = A.shape[0]
+    bases = [(np.eye(n), np.eye(n))]
+    for fA, fB in (
+        (A + A.T, B + B.T),
+        (A.T @ A, B.T @ B),
+        (A @ A.T, B @ B.T),
+    ):
+        _, EA = np.linalg.eigh(fA)
+        _, EB = np.linalg.eigh(fB)
+        bases.append((EA, EB))
+    starts = []
+    for EA, EB in bases:
+        MA = EA.T @ A @ EA
+        MB = EB.T @ B @ EB
+        W = MA * MB
+        Ws = 0.5 * (W + W.T)
+        d = _best_signs(Ws)
+        for dd in (d, _flip_cheapest(Ws, d)):
+            starts.append((EA * dd) @ EB.T)
+    return starts
+
+
+def _objective(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> float:
+    return float(np.sum((C.T @ A @ C) * B))
+
+
+def _lbfgs_orthogonal(
+    A: np.ndarray, B: np.ndarray, C: np.ndarray, max_iter: int = 1000,
+    memory: int = 12, gtol: float = 1e-9, ftol: float = 1e-14,
+) -> tuple[np.ndarray, float, int]:
+    """Maximise ``<A, C B C^T>`` over orthogonal ``C`` from ``C`` (unit-norm ``A``, ``B``).
+
+    Riemannian L-BFGS in the left trivialisation ``C -> C cay(W)``, ``W`` skew; the loss
+    is ``phi = 1 - <C^T A C, B>``, its gradient ``skew(B At^T - At^T B)``.
+    Returns ``(C, phi, iterations)``.
+    """
+    At = C.T @ A @ C
+
+    def grad(At_: np.ndarray) -> np.ndarray:
+        return _skew(B @ At_.T - At_.T @ B)
+
+    phi = 1.0 - float(np.sum(At * B))
+    g = grad(At)
+    s_hist: list[np.ndarray] = []
+    y_hist: list[np.ndarray] = []
+    rho_hist: list[float] = []
+    it = 0
+    small_steps = 0
+    for it in range(1, max_iter + 1):
+        gnorm = float(np.sqrt(np.sum(g * g)))
+        if gnorm < gtol:
+            break
+        # two-loop recursion
+        q = -g
+        alphas = []
+        for s, y, rho in zip(reversed(s_hist), reversed(y_hist), reversed(rho_hist)):
+            a = rho * float(np.sum(s * q))
+            alphas.append(a)
+            q = q - a * y
+        if s_hist:
+            gamma = float(np.sum(s_hist[-1] * y_hist[-1])) / float(np.sum(y_hist[-1] * y_hist[-1]))
+            q = gamma * q
+        else:
+            q = q * min(1.0, 0.1 / gnorm)
+        for (s, y, rho), a in zip(zip(s_hist, y_hist, rho_hist), reversed(alphas)):
+            b = rho * float(np.sum(y * q))
+            q = q + (a - b) * s
+        slope = float(np.sum(g * q))
+        if slope >= 0:  # not a descent direction: restart from steepest descent
+            s_hist.clear(); y_hist.clear(); rho_hist.clear()
+            q = -g * min(1.0, 0.1 / gnorm)
+            slope = float(np.sum(g * q))
+        step = 1.0
+        accepted = False
+        for _ in range(30):
+            R = _cayley(step * q)
+            At_new = R.T @ At @ R
+            phi_new = 1.0 - float(np.sum(At_new * B))
+            if phi_new <= phi + 1e-4 * step * slope:
+                accepted = True
+                break
+            step *= 0.5
+        if not accepted:
+            break
+        C = C @ R
+        g_new = grad(At_new)
+        s = step * q
+        y = g_new - g
+        sy = float(np.sum(s * y))
+        if sy > 1e-16:
+            s_hist.append(s); y_hist.append(y); rho_hist.append(1.0 / sy)
+            if len(s_hist) > memory:
+                s_hist.pop(0); y_hist.pop(0); rho_hist.pop(0)
+        decrease = phi - phi_new
+        At, g, phi = At_new, g_new, phi_new
+        if decrease <= ftol * max(1.0, abs(phi)):
+            small_steps += 1
+            if small_steps >= 3:
+                break
+        else:
+            small_steps = 0
+    # re-orthogonalise (drift of products of Cayley factors is ~1e-15 per step)
+    u, _, vt = np.linalg.svd(C)
+    C = u @ vt
+    return C, 1.0 - _objective(A, B, C), it
+
+
+def _procrustes(
+    A: np.ndarray, B: np.ndarray, n_restarts: int = 0, seed: int | None = 0,
+    max_iter: int = 1000, n_polish: int = 2, probe_iter: int = 25,
+) -> tuple[float, np.ndarray]:
+    """``min_C ||A - C B C^T||_F`` over O(n) for unit-Frobenius ``A``, ``B``; returns (distance, C)."""
+    n = A.shape[0]
+    starts = _starts(A, B)
+    if n_restarts:
+        rng = np.random.default_rng(seed)
+        for _ in range(n_restarts):
+            q, r = np.linalg.qr(rng.standard_normal((n, n)))
+            starts.append(q * np.sign(np.diag(r)))
+    # probe every start briefly, then polish the best in each determinant component
+    probed = []
+    for C0 in starts:
+        C, phi, _ = _lbfgs_orthogonal(A, B, C0, max_iter=probe_iter)
+        probed.append((phi, np.sign(np.linalg.det(C)), C))
+    probed.sort(key=lambda item: item[0])
+    chosen = []
+    for sign in (1.0, -1.0):
+        chosen += [c for c in probed if c[1] == sign][:max(1, n_polish // 2)]
+    best_d, best_C = np.inf, np.eye(n)
+    for _, _, C0 in chosen:
+        C, _, _ = _lbfgs_orthogonal(A, B, C0, max_iter=max_iter)
+        d = float(np.linalg.norm(A - C @ B @ C.T))
+        if d < best_d:
+            best_d, best_C = d, C
+    return best_d, best_C
+
+
+def _wasserstein_eigs(ea: np.ndarray, eb: np.ndarray) -> float:
+    """Squared 2-Wasserstein between two eigenvalue sets in the plane, uniform weights."""
+    n = max(ea.size, eb.size)
+    a = np.zeros(n, complex); a[:ea.size] = ea
+    b = np.zeros(n, complex); b[:eb.size] = eb
+    cost = np.abs(a[:, None] - b[None, :]) ** 2
+    rows, cols = linear_sum_assignment(cost)
+    return float(cost[rows, cols].sum() / n)
+
+
+def _as_operator(A: Any, name: str) -> np.ndarray:
+    if isinstance(A, HavokOperator):
+        A = A.A_v
+    arr = to_numpy(A, name)
+    if arr.ndim != 2 or arr.shape[0] != arr.shape[1]:
+        raise ValueError(f"{name}: expected a square matrix, got shape {arr.shape}")
+    check_finite(arr, name)
+    return arr
+
+
+def operator_distance(
+    A: Any, B: Any, score_method: str = "euclidean", *, n_restarts: int = 0,
+    seed: int | None = 0,
+) -> float:
+    """DSA score between two operators (``HavokOperator`` or square matrices).
+
+    Parameters
+    ----------
+    A, B : HavokOperator or array_like, shape (r, r)
+        Operators; they are not modified.
+    score_method : {"euclidean", "angular", "wasserstein"}, default "euclidean"
+        See the module docstring. "euclidean" is in [0, 2], "angular" in [0, pi].
+    n_restarts : int, default 0
+        Extra random orthogonal starts (seeded by ``seed``) besides the closed-form ones.
+    seed : int or None, default 0
+        Seed for the random starts.
+
+    Returns
+    -------
+    float
+
+    Example
+    -------
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> A = rng.standard_normal((6, 6))
+    >>> P, _ = np.linalg.qr(rng.standard_normal((6, 6)))
+    >>> operator_distance(A, P @ A @ P.T) < 1e-8
+    True
+    """
+    if score_method not in SCORE_METHODS:
+        raise ValueError(f"score_method: expected one of {SCORE_METHODS}, got {score_method!r}")
+    A = _as_operator(A, "A")
+    B = _as_operator(B, "B")
+    if score_method == "wasserstein":
+        return _wasserstein_eigs(np.linalg.eigvals(A), np.linalg.eigvals(B))
+    if A.shape != B.shape:
+        raise ValueError(
+            f"score_method={score_method!r} needs operators of the same size, got "
+            f"{A.shape} and {B.shape}; use a common rank or score_method='wasserstein'"
+        )
+    na, nb = np.linalg.norm(A), np.linalg.norm(B)
+    if na == 0 or nb == 0:
+        raise ValueError("operators must be non-zero to be scaled to unit Frobenius norm")
+    d, _ = _procrustes(A / na, B / nb, n_restarts=n_restarts, seed=seed)
+    if score_method == "angular":
+        return float(np.arccos(np.clip(1.0 - 0.5 * d * d, -1.0, 1.0)))
+    return d
+
+
+# --------------------------------------------------------------------------------------
+# pairwise comparison over collections
+# --------------------------------------------------------------------------------------
+def _is_single(x: Any, dim: str) -> bool:
+    if isinstance(x, Mapping) or isinstance(x, (list, tuple)):
+        return False
+    if isinstance(x, xr.DataArray):
+        return dim not in x.dims
+    return True
+
+
+def _collection(x: Any, dim: str, name: str, time_dim: str, feature_dim: str):
+    """Return (labels, list of (trials, time, features) arrays) for a collection input."""
+    if isinstance(x, Mapping):
+        labels = list(x.keys())
+        items = list(x.values())
+    elif isinstance(x, (list, tuple)):
+        labels = list(range(len(x)))
+        items = list(x)
+    elif isinstance(x, xr.DataArray) and dim in x.dims:
+        labels = list(x[dim].values)
+        items = [x.isel({dim: i}) for i in range(x.sizes[dim])]
+    else:
+        labels, items = [0], [x]
+    if not items:
+        raise ValueError(f"{name}: expected at least one system, got an empty collection")
+    arrays = [
+        as_trials(item, f"{name}[{label!r}]", time_dim, feature_dim)
+        for label, item in zip(labels, items)
+    ]
+    return labels, arrays
+
+
+def _dsa_metric_matrix(xs, ys, *, n_delays, delay_interval, rank, lamb, score_method,
+                       seed, options):
+    """Run dsa-metric's own ``DSA`` on copies of the data; returns an (nx, ny) array."""
+    try:
+        import torch
+        from DSA import DSA
+    except ImportError as err:  # pragma: no cover - dependency declared in pyproject
+        raise ImportError("backend='dsa-metric' needs the dsa-metric package (import DSA)") from err
+    X = [np.array(x, copy=True) for x in xs]  # dsa-metric normalises in place
+    Y = None if ys is None else [np.array(y, copy=True) for y in ys]
+    kwargs = dict(n_delays=n_delays, delay_interval=delay_interval, rank=rank, lamb=lamb)
+    kwargs.update(options or {})
+    with torch.random.fork_rng(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        if seed is not None:
+            torch.manual_seed(seed)
+        model = DSA(X, Y, score_method=score_method, device="cpu", verbose=False,
+                    n_jobs=1, **kwargs)
+        out = np.asarray(model.fit_score(), dtype=float)
+    nx, ny = len(xs), len(xs if ys is None else ys)
+    return out.reshape(nx, ny)
+
+
+def compare(
+    X: Any,
+    Y: Any = None,
+    *,
+    n_delays: int = 1,
+    delay_interval: int = 1,
+    rank: int | None = None,
+    n_components: int | None = None,
+    score_method: str = "euclidean",
+    backend: str = "cabra",
+    lamb: float = DEFAULT_LAMB,
+    dim: str = dims.TASK,
+    time_dim: str = dims.TIME,
+    feature_dim: str = dims.UNIT,
+    n_restarts: int = 0,
+    seed: int | None = 0,
+    progress: bool = True,
+    dsa_metric_options: Mapping[str, Any] | None = None,
+) -> xr.DataArray:
+    """DSA between systems: a labelled pairwise matrix, or one number for two systems.
+
+    Parameters
+    ----------
+    X : array, list, dict or xarray.DataArray
+        Systems to compare. A list or dict holds one system per entry (dict keys become
+        labels); a DataArray with dim ``dim`` holds one system per entry along it. A
+        system is (trials, time, features) or (time, features): numpy, torch, or a
+        DataArray with ``time_dim`` and ``feature_dim`` (other dims stacked into trials).
+        A single system (not a collection) needs ``Y``.
+    Y : same kinds as X, optional
+        If given, every system of ``X`` is compared with every system of ``Y``;
+        otherwise ``X`` with itself (symmetric, zero diagonal, as dsa-metric).
+    n_delays, delay_interval, rank, n_components, lamb
+        See :func:`fit_operator`. The paper: ``n_delays=90, rank=150, n_components=12``
+        (teacher) or ``25`` (student).
+    score_method : {"euclidean", "angular", "wasserstein"}, default "euclidean"
+        dsa-metric's own default is "wasserstein"; the paper used "euclidean".
+    backend : {"cabra", "dsa-metric"}, default "cabra"
+        "dsa-metric" runs ``DSA.DSA`` itself on copies of the (PCA-reduced) data, with
+        torch seeded by ``seed`` inside a forked RNG state; it imports torch.
+    dim : str, default "task"
+        Name of the pairwise axis; the output dims are ``(dim, dim + "_other")``.
+    time_dim, feature_dim : str
+        Dim names for DataArray input.
+    n_restarts : int, default 0
+        Extra random starts of our Procrustes solver.
+    seed : int or None, default 0
+        Seeds the random starts (and dsa-metric's torch RNG).
+    progress : bool, default True
+        Show a progress bar over fits and pairs.
+    dsa_metric_options : mapping, optional
+        Extra keyword arguments for dsa-metric's ``DSA`` (e.g. ``iters``, ``lr``).
+
+    Returns
+    -------
+    xarray.DataArray
+        dims ``(dim, dim_other)`` with the labels as coordinates (0-d if ``X`` and ``Y``
+        are single systems); attrs record the method, parameters and backend. The
+        inputs are never modified.
+
+    Example
+    -------
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> data = {name: rng.standard_normal((3, 50, 4)).cumsum(1) for name in "abc"}
+    >>> D = compare(data, n_delays=4, rank=8, progress=False)
+    >>> D.shape, bool((D == D.T.values).all())
+    ((3, 3), True)
+    """
+    from tqdm.auto import tqdm
+
+    if score_method not in SCORE_METHODS:
+        raise ValueError(f"score_method: expected one of {SCORE_METHODS}, got {score_method!r}")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
+    single = _is_single(X, dim) and (Y is None or _is_single(Y, dim))
+    if _is_single(X, dim) and Y is None:
+        raise ValueError(
+            f"X is a single system: pass Y to compare it with, or a list, dict or a "
+            f"DataArray with dim {dim!r} to compare systems pairwise"
+        )
+    x_labels, xs = _collection(X, dim, "X", time_dim, feature_dim)
+    y_labels, ys = (x_labels, None) if Y is None else _collection(Y, dim, "Y", time_dim, feature_dim)
+    systems = xs if ys is None else xs + ys
+
+    # validate parameters on every system before any long work
+    for i, arr in enumerate(systems):
+        n_feat = arr.shape[2] if n_components is None else check_int(n_components, "n_components")
+        if n_components is not None and n_components > arr.shape[2]:
+            raise ValueError(f"n_components={n_components} is larger than the {arr.shape[2]} "
+                             f"features of system {i}")
+        _check_delays(arr.shape[1], n_delays, delay_interval, min_rows=2)
+        if rank is not None and check_int(rank, "rank") > n_delays * n_feat:
+            raise ValueError(
+                f"rank={rank} is larger than the embedding of system {i}: n_delays * features "
+                f"= {n_delays} * {n_feat} = {n_delays * n_feat}"
+            )
+    reduced = systems
+    if n_components is not None:
+        reduced = [_pca_reduce(arr, n_components)[0] for arr in systems]
+
+    params = dict(n_delays=int(n_delays), delay_interval=int(delay_interval),
+                  rank=-1 if rank is None else int(rank),
+                  n_components=-1 if n_components is None else int(n_components),
+                  lamb=float(lamb), score_method=score_method)
+    if backend == "dsa-metric":
+        values = _dsa_metric_matrix(
+            reduced[:len(xs)], None if ys is None else reduced[len(xs):],
+            n_delays=n_delays, delay_interval=delay_interval, rank=rank, lamb=lamb,
+            score_method=score_method, seed=seed, options=dsa_metric_options,
+        )
+    else:
+        ops = [
+            fit_operator(arr, n_delays, delay_interval, rank, None, lamb)
+            for arr in tqdm(reduced, desc="DSA: fitting operators", disable=not progress, leave=False)
+        ]
+        ox = ops[:len(xs)]
+        oy = ox if ys is None else ops[len(xs):]
+        values = np.zeros((len(ox), len(oy)))
+        pairs = [(i, j) for i in range(len(ox)) for j in range(len(oy)) if ys is not None or j > i]
+        for i, j in tqdm(pairs, desc="DSA: comparing", disable=not progress, leave=False):
+            values[i, j] = operator_distance(ox[i], oy[j], score_method,
+                                             n_restarts=n_restarts, seed=seed)
+            if ys is None:
+                values[j, i] = values[i, j]
+    attrs = dict(method="dsa", backend=backend, cabra_version=cabra_version(), **params)
+    if backend == "cabra":
+        attrs.update(n_restarts=int(n_restarts), seed=-1 if seed is None else int(seed))
+    else:
+        attrs.update(seed=-1 if seed is None else int(seed))
+        import DSA as _dsa_pkg  # already imported by the backend
+        attrs["dsa_metric_version"] = str(getattr(_dsa_pkg, "__version__", _dist_version("dsa-metric")))
+    name = f"dsa_{score_method}"
+    if single:
+        return xr.DataArray(values[0, 0], name=name, attrs=attrs)
+    other = dims.other(dim)
+    return xr.DataArray(
+        values, dims=(dim, other), coords={dim: x_labels, other: y_labels},
+        name=name, attrs=attrs,
+    )
+
+
+def _dist_version(dist: str) -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version(dist)
+    except metadata.PackageNotFoundError:
+        return "unknown"
