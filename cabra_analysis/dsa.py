@@ -378,9 +378,23 @@ def _skew(M: np.ndarray) -> np.ndarray:
 
 
 def _cayley(W: np.ndarray) -> np.ndarray:
-    """Orthogonal ``(I - W/2)^-1 (I + W/2)`` for skew ``W``."""
-    eye = np.eye(W.shape[0])
-    return np.linalg.solve(eye - 0.5 * W, eye + 0.5 * W)
+    """Orthogonal ``(I - W/2)^-1 (I + W/2)`` for skew ``W``, by Cholesky (matmul-bound).
+
+    With ``K = W/2``: ``(I - K)^-1 (I + K) = (I + K) (I - K^2)^-1 (I + K)`` (all factors
+    commute) and ``I - K^2 = I + K^T K`` is symmetric positive definite.
+    """
+    n = W.shape[0]
+    K = 0.5 * W
+    P = K.copy()
+    P[np.diag_indices(n)] += 1.0
+    M = -(K @ K)
+    M[np.diag_indices(n)] += 1.0
+    chol, info = scipy.linalg.lapack.dpotrf(M, lower=1, clean=1)
+    if info != 0:  # pragma: no cover - I + K^T K is always positive definite
+        return np.linalg.solve(np.eye(n) - K, P)
+    linv, info = scipy.linalg.lapack.dtrtri(chol, lower=1)
+    linv = np.tril(linv)
+    return (P @ linv.T) @ (linv @ P)
 
 
 def _best_signs(Ws: np.ndarray) -> np.ndarray:
@@ -440,115 +454,167 @@ def _objective(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> float:
     return float(np.sum((C.T @ A @ C) * B))
 
 
+def _preconditioner(B: np.ndarray) -> np.ndarray:
+    """Inverse of the Gauss-Newton Hessian diagonal of ``Omega -> ||B Omega - Omega B||^2``.
+
+    Exact when the symmetric part of ``B`` is diagonal (the caller rotates it so):
+    with ``B = S + K``, ``S = diag(mu)``, the (i, j) entry is
+    ``(mu_i - mu_j)^2 + |K_i|^2 + |K_j|^2 - 2 K_ij^2``.
+    """
+    mu = np.diag(B)
+    K = _skew(B)
+    col = np.sum(K * K, axis=0)
+    D = (mu[:, None] - mu[None, :]) ** 2 + col[:, None] + col[None, :] - 2.0 * K * K
+    D += 1e-3 * float(np.mean(D)) + 1e-300
+    return 1.0 / D
+
+
 def _lbfgs_orthogonal(
     A: np.ndarray, B: np.ndarray, C: np.ndarray, max_iter: int = 1000,
-    memory: int = 12, gtol: float = 1e-9, ftol: float = 1e-14,
+    memory: int = 10, gtol: float = 1e-10, ftol: float = 1e-13,
+    precond: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float, int]:
-    """Maximise ``<A, C B C^T>`` over orthogonal ``C`` from ``C`` (unit-norm ``A``, ``B``).
+    """Minimise ``phi(C) = ||C^T A C - B||_F^2 / 2`` over orthogonal ``C``, from ``C``.
 
-    Riemannian L-BFGS in the left trivialisation ``C -> C cay(W)``, ``W`` skew; the loss
-    is ``phi = 1 - <C^T A C, B>``, its gradient ``skew(B At^T - At^T B)``.
-    Returns ``(C, phi, iterations)``.
+    Riemannian L-BFGS in the left trivialisation ``C -> C cay(Omega)``, ``Omega`` skew,
+    coordinates the strict upper triangle of ``Omega``. With ``At = C^T A C`` the
+    Euclidean gradient in those coordinates is ``2 skew(B At^T - At^T B)`` (upper
+    triangle). ``precond`` (strict upper triangle, positive) scales the initial inverse
+    Hessian. Only ``At`` is carried (``C`` is not needed for the distance); returns
+    ``(At, phi, iterations)``.
     """
+    n = A.shape[0]
+    iu = np.triu_indices(n, 1)
     At = C.T @ A @ C
 
-    def grad(At_: np.ndarray) -> np.ndarray:
-        return _skew(B @ At_.T - At_.T @ B)
+    def state(At_: np.ndarray) -> tuple[float, np.ndarray]:
+        diff = At_ - B
+        G = B @ At_.T - At_.T @ B
+        return 0.5 * float(np.sum(diff * diff)), (G - G.T)[iu]
 
-    phi = 1.0 - float(np.sum(At * B))
-    g = grad(At)
-    s_hist: list[np.ndarray] = []
-    y_hist: list[np.ndarray] = []
-    rho_hist: list[float] = []
+    def skew_from(v: np.ndarray) -> np.ndarray:
+        W = np.zeros((n, n))
+        W[iu] = v
+        return W - W.T
+
+    phi, g = state(At)
+    m = int(memory)
+    S = np.zeros((m, g.size))
+    Y = np.zeros((m, g.size))
+    rho = np.zeros(m)
+    n_hist = 0
+    head = 0  # next slot
     it = 0
-    small_steps = 0
+    small = 0
     for it in range(1, max_iter + 1):
-        gnorm = float(np.sqrt(np.sum(g * g)))
+        gnorm = float(np.sqrt(g @ g))
         if gnorm < gtol:
             break
-        # two-loop recursion
+        # two-loop recursion over the ring buffer, newest first
+        order = [(head - 1 - k) % m for k in range(n_hist)]
         q = -g
-        alphas = []
-        for s, y, rho in zip(reversed(s_hist), reversed(y_hist), reversed(rho_hist)):
-            a = rho * float(np.sum(s * q))
-            alphas.append(a)
-            q = q - a * y
-        if s_hist:
-            gamma = float(np.sum(s_hist[-1] * y_hist[-1])) / float(np.sum(y_hist[-1] * y_hist[-1]))
-            q = gamma * q
+        alpha = np.empty(n_hist)
+        for k, slot in enumerate(order):
+            alpha[k] = rho[slot] * (S[slot] @ q)
+            q -= alpha[k] * Y[slot]
+        if n_hist:
+            last = order[0]
+            if precond is not None:
+                yP = Y[last] * precond
+                q *= precond * ((S[last] @ Y[last]) / (yP @ Y[last]))
+            else:
+                q *= (S[last] @ Y[last]) / (Y[last] @ Y[last])
         else:
-            q = q * min(1.0, 0.1 / gnorm)
-        for (s, y, rho), a in zip(zip(s_hist, y_hist, rho_hist), reversed(alphas)):
-            b = rho * float(np.sum(y * q))
-            q = q + (a - b) * s
-        slope = float(np.sum(g * q))
-        if slope >= 0:  # not a descent direction: restart from steepest descent
-            s_hist.clear(); y_hist.clear(); rho_hist.clear()
-            q = -g * min(1.0, 0.1 / gnorm)
-            slope = float(np.sum(g * q))
+            if precond is not None:
+                q *= precond
+            q *= min(1.0, 0.5 / float(np.sqrt(q @ q)))
+        for k in range(n_hist - 1, -1, -1):
+            slot = order[k]
+            beta = rho[slot] * (Y[slot] @ q)
+            q += (alpha[k] - beta) * S[slot]
+        slope = float(g @ q)
+        if slope >= 0:  # lost descent: restart from (preconditioned) steepest descent
+            n_hist = 0
+            q = -g if precond is None else -g * precond
+            q *= min(1.0, 0.5 / float(np.sqrt(q @ q)))
+            slope = float(g @ q)
         step = 1.0
-        accepted = False
         for _ in range(30):
-            R = _cayley(step * q)
+            R = _cayley(skew_from(step * q))
             At_new = R.T @ At @ R
-            phi_new = 1.0 - float(np.sum(At_new * B))
+            phi_new, g_new = state(At_new)
             if phi_new <= phi + 1e-4 * step * slope:
-                accepted = True
                 break
             step *= 0.5
-        if not accepted:
+        else:
             break
-        C = C @ R
-        g_new = grad(At_new)
-        s = step * q
-        y = g_new - g
-        sy = float(np.sum(s * y))
-        if sy > 1e-16:
-            s_hist.append(s); y_hist.append(y); rho_hist.append(1.0 / sy)
-            if len(s_hist) > memory:
-                s_hist.pop(0); y_hist.pop(0); rho_hist.pop(0)
+        s_vec = step * q
+        y_vec = g_new - g
+        sy = float(s_vec @ y_vec)
+        if sy > 1e-20:
+            S[head], Y[head], rho[head] = s_vec, y_vec, 1.0 / sy
+            head = (head + 1) % m
+            n_hist = min(n_hist + 1, m)
         decrease = phi - phi_new
         At, g, phi = At_new, g_new, phi_new
-        if decrease <= ftol * max(1.0, abs(phi)):
-            small_steps += 1
-            if small_steps >= 3:
+        if decrease <= ftol * max(phi, 1e-300) or decrease <= 1e-300:
+            small += 1
+            if small >= 3:
                 break
         else:
-            small_steps = 0
-    # re-orthogonalise (drift of products of Cayley factors is ~1e-15 per step)
-    u, _, vt = np.linalg.svd(C)
-    C = u @ vt
-    return C, 1.0 - _objective(A, B, C), it
+            small = 0
+    return At, phi, it
 
 
 def _procrustes(
-    A: np.ndarray, B: np.ndarray, n_restarts: int = 0, seed: int | None = 0,
-    max_iter: int = 1000, n_polish: int = 2, probe_iter: int = 25,
-) -> tuple[float, np.ndarray]:
-    """``min_C ||A - C B C^T||_F`` over O(n) for unit-Frobenius ``A``, ``B``; returns (distance, C)."""
+    A: np.ndarray, B: np.ndarray, n_restarts: int | None = None, seed: int | None = 0,
+    max_iter: int = 600,
+) -> float:
+    """``min_C ||A - C B C^T||_F`` over O(n) for unit-Frobenius ``A``, ``B``.
+
+    Closed-form starts in both determinant components (plus ``n_restarts`` random ones)
+    are refined by L-BFGS with successive halving: all starts get a short run, the better
+    half continues with twice the budget, and so on, always keeping the best start of
+    each determinant component; the best survivor (and the other component's, if within
+    25% in loss) then runs up to ``max_iter`` more iterations.
+    """
     n = A.shape[0]
-    starts = _starts(A, B)
+    # rotate so that the symmetric part of B is diagonal (for the preconditioner)
+    _, E = np.linalg.eigh(B + B.T)
+    Bp = E.T @ B @ E
+    precond = 0.5 * _preconditioner(Bp)[np.triu_indices(n, 1)]
+    if n_restarts is None:
+        n_restarts = 8 if n <= 32 else 0
+    starts = [C @ E for C in _starts(A, B)]
     if n_restarts:
         rng = np.random.default_rng(seed)
         for _ in range(n_restarts):
             q, r = np.linalg.qr(rng.standard_normal((n, n)))
             starts.append(q * np.sign(np.diag(r)))
-    # probe every start briefly, then polish the best in each determinant component
-    probed = []
-    for C0 in starts:
-        C, phi, _ = _lbfgs_orthogonal(A, B, C0, max_iter=probe_iter)
-        probed.append((phi, np.sign(np.linalg.det(C)), C))
-    probed.sort(key=lambda item: item[0])
-    chosen = []
-    for sign in (1.0, -1.0):
-        chosen += [c for c in probed if c[1] == sign][:max(1, n_polish // 2)]
-    best_d, best_C = np.inf, np.eye(n)
-    for _, _, C0 in chosen:
-        C, _, _ = _lbfgs_orthogonal(A, B, C0, max_iter=max_iter)
-        d = float(np.linalg.norm(A - C @ B @ C.T))
-        if d < best_d:
-            best_d, best_C = d, C
-    return best_d, best_C
+    dets = [float(np.sign(np.linalg.det(C))) for C in starts]
+    pool = [(1.0 - float(np.sum((C.T @ A @ C) * Bp)), d, C.T @ A @ C) for C, d in zip(starts, dets)]
+    if n <= 40:  # small: every start to convergence
+        finals = [_lbfgs_orthogonal(At, Bp, np.eye(n), max_iter, precond=precond)[:2] for _, _, At in pool]
+        return min(float(np.linalg.norm(At - Bp)) for At, _ in finals)
+    budget = 20
+    while len(pool) > 2:
+        pool = [(phi, d, At) for At, phi, d in (
+            (*_lbfgs_orthogonal(At, Bp, np.eye(n), budget, precond=precond)[:2], d) for _, d, At in pool
+        )]
+        pool.sort(key=lambda item: item[0])
+        keep = []
+        for sign in (1.0, -1.0):  # always keep the best of each determinant component
+            keep += [item for item in pool if item[1] == sign][:1]
+        rest = [item for item in pool if all(item is not k for k in keep)]
+        pool = keep + rest[: max(len(keep), len(pool) // 2) - len(keep)]
+        budget *= 2
+    pool.sort(key=lambda item: item[0])
+    # polish the best; the other determinant component only if it is close
+    finals = [
+        _lbfgs_orthogonal(At, Bp, np.eye(n), max_iter, precond=precond)[0]
+        for phi, _, At in pool if phi <= 1.25 * pool[0][0] + 1e-12
+    ]
+    return min(float(np.linalg.norm(At - Bp)) for At in finals)
 
 
 def _wasserstein_eigs(ea: np.ndarray, eb: np.ndarray) -> float:
@@ -572,7 +638,7 @@ def _as_operator(A: Any, name: str) -> np.ndarray:
 
 
 def operator_distance(
-    A: Any, B: Any, score_method: str = "euclidean", *, n_restarts: int = 0,
+    A: Any, B: Any, score_method: str = "euclidean", *, n_restarts: int | None = None,
     seed: int | None = 0,
 ) -> float:
     """DSA score between two operators (``HavokOperator`` or square matrices).
@@ -583,8 +649,9 @@ def operator_distance(
         Operators; they are not modified.
     score_method : {"euclidean", "angular", "wasserstein"}, default "euclidean"
         See the module docstring. "euclidean" is in [0, 2], "angular" in [0, pi].
-    n_restarts : int, default 0
-        Extra random orthogonal starts (seeded by ``seed``) besides the closed-form ones.
+    n_restarts : int or None, default None
+        Extra random orthogonal starts (seeded by ``seed``) besides the closed-form ones;
+        ``None``: 8 for operators of size <= 32, else 0.
     seed : int or None, default 0
         Seed for the random starts.
 
@@ -615,7 +682,7 @@ def operator_distance(
     na, nb = np.linalg.norm(A), np.linalg.norm(B)
     if na == 0 or nb == 0:
         raise ValueError("operators must be non-zero to be scaled to unit Frobenius norm")
-    d, _ = _procrustes(A / na, B / nb, n_restarts=n_restarts, seed=seed)
+    d = _procrustes(A / na, B / nb, n_restarts=n_restarts, seed=seed)
     if score_method == "angular":
         return float(np.arccos(np.clip(1.0 - 0.5 * d * d, -1.0, 1.0)))
     return d
@@ -691,7 +758,7 @@ def compare(
     dim: str = dims.TASK,
     time_dim: str = dims.TIME,
     feature_dim: str = dims.UNIT,
-    n_restarts: int = 0,
+    n_restarts: int | None = None,
     seed: int | None = 0,
     progress: bool = True,
     dsa_metric_options: Mapping[str, Any] | None = None,
@@ -721,8 +788,8 @@ def compare(
         Name of the pairwise axis; the output dims are ``(dim, dim + "_other")``.
     time_dim, feature_dim : str
         Dim names for DataArray input.
-    n_restarts : int, default 0
-        Extra random starts of our Procrustes solver.
+    n_restarts : int or None, default None
+        Extra random starts of our Procrustes solver (see :func:`operator_distance`).
     seed : int or None, default 0
         Seeds the random starts (and dsa-metric's torch RNG).
     progress : bool, default True
@@ -804,7 +871,8 @@ def compare(
                 values[j, i] = values[i, j]
     attrs = dict(method="dsa", backend=backend, cabra_version=cabra_version(), **params)
     if backend == "cabra":
-        attrs.update(n_restarts=int(n_restarts), seed=-1 if seed is None else int(seed))
+        attrs.update(n_restarts=-1 if n_restarts is None else int(n_restarts),
+                     seed=-1 if seed is None else int(seed))
     else:
         attrs.update(seed=-1 if seed is None else int(seed))
         import DSA as _dsa_pkg  # already imported by the backend

@@ -1,0 +1,76 @@
+"""Effective rank (cabra_analysis.rank): properties on synthetic data."""
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from cabra_analysis import dims, rank, rollouts
+
+SEEDS = [0, 1, 2]
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("k", [1, 3, 7])
+def test_rank_k_data_has_effective_rank_k(seed, k):
+    rng = np.random.default_rng(seed)
+    basis, _ = np.linalg.qr(rng.standard_normal((30, k)))
+    X = rng.standard_normal((2000, k)) @ basis.T + 5.0  # offset: centring must remove it
+    assert int(rank.effective_rank_np(X)) == k
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_isotropic_noise_is_near_full(seed):
+    X = np.random.default_rng(seed).standard_normal((5000, 20))
+    r = int(rank.effective_rank_np(X))
+    assert 18 <= r <= 20
+
+
+def test_threshold_definition_on_known_spectrum():
+    # variances 0.5, 0.3, 0.15, 0.05 on orthogonal axes: 95% needs exactly 3
+    X = np.diag(np.sqrt([0.5, 0.3, 0.15, 0.05]))
+    assert int(rank.effective_rank_np(X, center=False)) == 3
+    assert int(rank.effective_rank_np(X, threshold=0.8, center=False)) == 2
+    assert int(rank.effective_rank_np(X, threshold=0.81, center=False)) == 3
+
+
+def test_centring_matters():
+    X = np.random.default_rng(0).standard_normal((500, 2)) * [1.0, 0.01] + [100.0, 0.0]
+    assert int(rank.effective_rank_np(X, center=False)) == 1  # the mean dominates
+    assert int(rank.effective_rank_np(X, center=True)) == 1
+    Y = np.random.default_rng(0).standard_normal((500, 3)) + 50.0
+    assert int(rank.effective_rank_np(Y, center=False)) == 1
+    assert int(rank.effective_rank_np(Y, center=True)) == 3
+
+
+def test_bootstrap_dataset_is_seeded_and_labelled():
+    ds = rollouts.synthetic_rollouts(n_tasks=2, n_conditions=4, n_repeats=2, n_time=20, seed=0)
+    a = rank.effective_rank(ds["hidden"], n_boot=5, seed=7)
+    b = rank.effective_rank(ds["hidden"], n_boot=5, seed=7)
+    c = rank.effective_rank(ds["perturbation"], n_boot=5, seed=7)
+    xr.testing.assert_identical(a, b)
+    assert a["bootstrap"].dims == (dims.TASK, dims.BOOTSTRAP)
+    assert a["bootstrap"].sizes[dims.BOOTSTRAP] == 5
+    np.testing.assert_allclose(a["mean"], a["bootstrap"].mean(dims.BOOTSTRAP))
+    np.testing.assert_allclose(a["sem"], a["bootstrap"].std(dims.BOOTSTRAP, ddof=1) / np.sqrt(5))
+    assert (c["rank"] <= 4).all()  # the perturbation has rank n_latent = 4
+    assert a.attrs["n_boot"] == 5 and a.attrs["seed"] == 7
+
+
+def test_bootstrap_resamples_trials():
+    # trial k lives on axis k only: resampling trials changes the rank
+    X = np.zeros((6, 10, 6))
+    for k in range(6):
+        X[k, :, k] = np.random.default_rng(k).standard_normal(10)
+    boots = rank.bootstrap_effective_rank_np(X, n_boot=20, seed=0, center=False)
+    assert boots.shape == (20,)
+    assert boots.max() <= 6 and boots.min() < 6
+
+
+def test_bad_input_messages():
+    with pytest.raises(ValueError, match="NaN"):
+        rank.effective_rank_np(np.array([[1.0, np.nan], [0.0, 1.0]]))
+    with pytest.raises(ValueError, match="threshold"):
+        rank.effective_rank_np(np.eye(3), threshold=1.5)
+    da = xr.DataArray(np.zeros((3, 4)), dims=("time", "unit"))
+    with pytest.raises(ValueError, match=r"missing \['condition', 'repeat'\]"):
+        rank.effective_rank(da)
