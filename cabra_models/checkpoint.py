@@ -1,0 +1,130 @@
+"""Checkpoints that survive interruption, and shipped models that cannot run code when loaded.
+
+Two formats:
+
+* a *training checkpoint* (one file, ``torch.save`` of tensors and plain Python values, loaded with
+  ``weights_only=True``), written atomically (temporary file, fsync, ``os.replace``), holding the
+  model's config, weights, optimizer state, iteration and history: everything ``--resume`` needs;
+* a *shipped model* (a folder in ``data/``): ``weights.safetensors``, ``config.json``,
+  ``history.json`` and ``manifest.json`` with the SHA-256 of each file, checked on load.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+
+__all__ = ["CheckpointError", "atomic_write_bytes", "load_checkpoint", "load_shipped", "save_checkpoint",
+           "ship_model", "sha256"]
+
+FORMAT_VERSION = 1
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint or shipped model that is missing, truncated, corrupted or of the wrong kind."""
+
+
+def sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` so that a reader sees either the old file or the whole new one."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_checkpoint(path: str | Path, *, kind: str, config: Any, model: torch.nn.Module,
+                    optimizer: torch.optim.Optimizer | None = None, **extra: Any) -> None:
+    """Atomically save a training checkpoint (``config`` is a dataclass, stored as a dict)."""
+    import io
+
+    payload = {
+        "format": FORMAT_VERSION,
+        "kind": kind,
+        "config": dataclasses.asdict(config) if dataclasses.is_dataclass(config) else dict(config),
+        "model": model.state_dict(),
+        "optimizer": optimizer.state_dict() if optimizer is not None else None,
+        **extra,
+    }
+    buf = io.BytesIO()
+    torch.save(payload, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_checkpoint(path: str | Path, kind: str) -> dict[str, Any]:
+    """Load a training checkpoint of ``kind``; a missing, truncated or foreign file raises CheckpointError."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"no checkpoint at {path}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises several types for damaged archives
+        raise CheckpointError(f"checkpoint {path} is truncated or corrupted and cannot be read ({err})") from err
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT_VERSION:
+        raise CheckpointError(f"{path} is not a cabra checkpoint of format {FORMAT_VERSION}")
+    if payload.get("kind") != kind:
+        raise CheckpointError(f"{path} holds a {payload.get('kind')!r} checkpoint, expected {kind!r}")
+    return payload
+
+
+def ship_model(folder: str | Path, *, kind: str, config: Any, model: torch.nn.Module,
+               history: dict[str, Any] | None = None, info: dict[str, Any] | None = None) -> Path:
+    """Write a model for ``data/``: safetensors weights, config, history and a checksum manifest."""
+    from cabra_models import __version__
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    weights = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
+    save_file(weights, str(folder / "weights.safetensors"), metadata={"kind": kind})
+    cfg = dataclasses.asdict(config) if dataclasses.is_dataclass(config) else dict(config)
+    atomic_write_bytes(folder / "config.json", json.dumps(
+        {"kind": kind, "cabra_version": __version__, "config": cfg, **(info or {})}, indent=2).encode())
+    files = ["weights.safetensors", "config.json"]
+    if history is not None:
+        atomic_write_bytes(folder / "history.json", json.dumps(history).encode())
+        files.append("history.json")
+    manifest = {"kind": kind, "files": {name: sha256(folder / name) for name in files}}
+    atomic_write_bytes(folder / "manifest.json", json.dumps(manifest, indent=2).encode())
+    return folder
+
+
+def load_shipped(folder: str | Path, kind: str) -> tuple[dict[str, Any], dict[str, torch.Tensor], str]:
+    """Verify a shipped model's checksums; returns (config.json contents, weights, weights SHA-256)."""
+    folder = Path(folder)
+    manifest_path = folder / "manifest.json"
+    if not manifest_path.is_file():
+        raise CheckpointError(f"no shipped model at {folder} (manifest.json missing)")
+    manifest = json.loads(manifest_path.read_text())
+    if manifest.get("kind") != kind:
+        raise CheckpointError(f"{folder} holds a {manifest.get('kind')!r} model, expected {kind!r}")
+    for name, digest in manifest["files"].items():
+        path = folder / name
+        if not path.is_file():
+            raise CheckpointError(f"{path} is missing (listed in {manifest_path})")
+        if sha256(path) != digest:
+            raise CheckpointError(f"{path} does not match its checksum in {manifest_path}: corrupted or edited")
+    info = json.loads((folder / "config.json").read_text())
+    return info, load_file(str(folder / "weights.safetensors")), manifest["files"]["weights.safetensors"]

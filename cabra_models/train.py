@@ -1,0 +1,177 @@
+"""Training loops: progress bar, atomic checkpoints, exact ``--resume``, a non-finite guard.
+
+Determinism without saved RNG state: iteration ``i`` draws its batch and its noise from seeds
+derived from ``(seed, i)``, so a run resumed from the checkpoint of iteration ``k`` continues
+exactly as the uninterrupted run would (the model and Adam state are in the checkpoint).
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from cabra_models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from cabra_models.tasks import TASK_NAMES, eval_batches, sample_training_batch
+from cabra_models.teacher import Teacher, TeacherConfig, hand_l1
+
+__all__ = ["NonFiniteLoss", "TrainConfig", "evaluate_teacher", "train_teacher"]
+
+log = logging.getLogger(__name__)
+
+
+class NonFiniteLoss(RuntimeError):
+    """Training stopped because a loss or gradient turned NaN/inf; the last good checkpoint is kept."""
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation schedule. The learning rate holds at ``lr`` for ``warm_iterations``, then
+    follows a cosine to ``lr_final`` at ``iterations``."""
+
+    iterations: int = 60_000
+    lr: float = 1e-3
+    lr_final: float = 5e-5
+    warm_iterations: int = 10_000
+    batch_size: int = 32
+    grad_clip: float = 1.0
+    seed: int = 0
+    threads: int = 1
+    eval_every: int = 1000  # 0: never evaluate
+    checkpoint_every: int = 100
+
+    def lr_at(self, it: int) -> float:
+        if it < self.warm_iterations:
+            return self.lr
+        span = max(self.iterations - self.warm_iterations, 1)
+        frac = min((it - self.warm_iterations) / span, 1.0)
+        return self.lr_final + 0.5 * (self.lr - self.lr_final) * (1 + math.cos(math.pi * frac))
+
+
+def _iteration_seed(seed: int, it: int) -> int:
+    return int(np.random.SeedSequence([seed, it]).generate_state(1)[0])
+
+
+@torch.no_grad()
+def evaluate_teacher(teacher: Teacher, tasks=TASK_NAMES, seed: int = 1234) -> dict[str, dict[str, float]]:
+    """Hand L1 (m) per task on the held-out conditions (10 test speeds x 32 directions, random
+    delay per batch, no noise): over the whole trial, and over the movement + hold epochs."""
+    results: dict[str, dict[str, float]] = {}
+    for task in tasks:
+        whole, moving = [], []
+        rng = np.random.default_rng([seed, TASK_NAMES.index(task)])  # each task's delays on its own
+        for batch in eval_batches([task], seed=rng):
+            out = teacher.rollout(batch, noise=False)
+            err = (out.hand - batch.target).abs().sum(-1)  # (B, L+1)
+            whole.append(err.mean().item())
+            moving.append(err[:, batch.go_step + 1:].mean().item())  # samples after step go_step
+        results[task] = {"whole": float(np.mean(whole)), "movement_hold": float(np.mean(moving))}
+    return results
+
+
+def _summary(ev: dict[str, dict[str, float]]) -> dict[str, float]:
+    vals = [v["whole"] for v in ev.values()]
+    return {"mean": float(np.mean(vals)), "worst": float(np.max(vals))}
+
+
+def train_teacher(out_dir: str | Path, model_config: TeacherConfig | None = None,
+                  train_config: TrainConfig | None = None, *, resume: bool = False,
+                  progress: bool = True, stop_after: int | None = None) -> Teacher:
+    """Train the teacher, checkpointing to ``out_dir/checkpoint.pt`` (and the best to ``best.pt``).
+
+    Parameters
+    ----------
+    out_dir : path
+        Run folder. With ``resume=True`` the run continues from its checkpoint, to the same result
+        an uninterrupted run reaches.
+    stop_after : int, optional
+        Stop (with a checkpoint) after this many iterations in this call; for tests and sessions.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out_dir / "checkpoint.pt"
+    history: dict[str, Any] = {"eval": [], "train": []}
+    start, best = 0, math.inf
+    if resume and ckpt_path.exists():
+        payload = load_checkpoint(ckpt_path, kind="teacher")
+        model_config = TeacherConfig(**payload["config"])
+        train_config = TrainConfig(**payload["train_config"])
+        teacher = Teacher(model_config)
+        teacher.load_state_dict(payload["model"])
+        optimizer = torch.optim.Adam(teacher.parameters(), lr=train_config.lr)
+        optimizer.load_state_dict(payload["optimizer"])
+        start, history, best = payload["iteration"], payload["history"], payload["best"]
+        log.info("resuming %s at iteration %d", ckpt_path, start)
+    else:
+        model_config = model_config or TeacherConfig()
+        train_config = train_config or TrainConfig()
+        torch.manual_seed(train_config.seed)  # parameter initialisation only
+        teacher = Teacher(model_config)
+        optimizer = torch.optim.Adam(teacher.parameters(), lr=train_config.lr)
+    cfg = train_config
+    torch.set_num_threads(cfg.threads)
+
+    def checkpoint(it: int, path: Path = ckpt_path) -> None:
+        save_checkpoint(path, kind="teacher", config=model_config, model=teacher, optimizer=optimizer,
+                        train_config=dataclasses.asdict(cfg), iteration=it, history=history, best=best)
+
+    end = cfg.iterations if stop_after is None else min(cfg.iterations, start + stop_after)
+    bar = tqdm(range(start, end), initial=start, total=cfg.iterations, disable=not progress,
+               desc="teacher", dynamic_ncols=True)
+    running, t0 = [], time.perf_counter()
+    for it in bar:
+        seed = _iteration_seed(cfg.seed, it)
+        batch = sample_training_batch(seed, batch_size=cfg.batch_size)
+        for group in optimizer.param_groups:
+            group["lr"] = cfg.lr_at(it)
+        try:
+            out = teacher.rollout(batch, generator=torch.Generator().manual_seed(seed))
+            loss, parts = teacher.loss(out, batch.target)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            grad_norm = torch.nn.utils.clip_grad_norm_(teacher.parameters(), cfg.grad_clip).item()
+            value = loss.item()
+        except ValueError as err:  # the arm refuses non-finite excitations
+            value, grad_norm = math.nan, math.nan
+            log.error("%s", err)
+        if not (math.isfinite(value) and math.isfinite(grad_norm)):
+            raise NonFiniteLoss(f"iteration {it}: loss {value}, gradient norm {grad_norm} "
+                                f"({batch.task}); the last good checkpoint {ckpt_path} is kept")
+        optimizer.step()
+        running.append(parts["hand_l1"])
+        done = it + 1
+        if done % 100 == 0:
+            history["train"].append({"iteration": done, "hand_l1": float(np.mean(running)),
+                                     "lr": cfg.lr_at(it), "seconds": time.perf_counter() - t0})
+            bar.set_postfix(l1=f"{np.mean(running):.4f}", lr=f"{cfg.lr_at(it):.1e}")
+            running = []
+        if cfg.eval_every and (done % cfg.eval_every == 0 or done == cfg.iterations):
+            ev = evaluate_teacher(teacher)
+            summ = _summary(ev)
+            history["eval"].append({"iteration": done, **summ, "tasks": ev})
+            log.info("iteration %d: held-out hand L1 mean %.4f, worst %.4f", done, summ["mean"], summ["worst"])
+            if summ["mean"] < best:
+                best = summ["mean"]
+                checkpoint(done, out_dir / "best.pt")
+        if done % cfg.checkpoint_every == 0 or done == end:
+            checkpoint(done)
+    bar.close()
+    return teacher
+
+
+def load_teacher_checkpoint(path: str | Path) -> Teacher:
+    """Rebuild a teacher from a training checkpoint."""
+    payload = load_checkpoint(path, kind="teacher")
+    teacher = Teacher(TeacherConfig(**payload["config"]))
+    try:
+        teacher.load_state_dict(payload["model"])
+    except RuntimeError as err:
+        raise CheckpointError(f"{path}: weights do not fit the stored config ({err})") from err
+    return teacher

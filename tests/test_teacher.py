@@ -1,0 +1,132 @@
+"""The teacher: fused closed loop equals the plain-torch reference, training, resume, checkpoints."""
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from cabra_models.checkpoint import CheckpointError, load_checkpoint, load_shipped
+from cabra_models.shipped import TEACHER_DIR, load_teacher
+from cabra_models.tasks import make_batch
+from cabra_models.teacher import Teacher, TeacherConfig
+from cabra_models.train import NonFiniteLoss, TrainConfig, evaluate_teacher, train_teacher
+
+TINY = TeacherConfig(n_hidden=12)
+
+
+def _grads(model, fused, batch, dtype=torch.float64):
+    out = model.rollout(batch, generator=torch.Generator().manual_seed(1), fused=fused)
+    loss, parts = model.loss(out, batch.target)
+    model.zero_grad()
+    loss.backward()
+    return out, loss.detach(), {k: p.grad.clone() for k, p in model.named_parameters()}
+
+
+@pytest.mark.parametrize("task", ["Figure8", "HalfCircleClk"])
+def test_fused_closed_loop_equals_the_torch_reference(task):
+    torch.manual_seed(0)
+    model = Teacher(TeacherConfig(n_hidden=24)).double()
+    batch = make_batch(task, 3, movement_steps=100, delay_steps=25, seed=0)
+    ref_out, ref_loss, ref = _grads(model, False, batch)
+    out, loss, got = _grads(model, True, batch)
+    torch.testing.assert_close(out.hand, ref_out.hand, rtol=0, atol=1e-12)
+    torch.testing.assert_close(out.hidden, ref_out.hidden, rtol=0, atol=1e-12)
+    torch.testing.assert_close(out.inputs, ref_out.inputs, rtol=0, atol=1e-12)
+    torch.testing.assert_close(loss, ref_loss, rtol=1e-12, atol=0)
+    for name in ref:
+        scale = ref[name].abs().max()
+        assert ((got[name] - ref[name]).abs().max() / scale) < 1e-10, name
+
+
+def test_rollout_shapes_and_noise_reproducible():
+    model = Teacher(TINY)
+    batch = make_batch("FullReach", 4, movement_steps=100, delay_steps=50, seed=1)
+    a = model.rollout(batch, generator=torch.Generator().manual_seed(7))
+    b = model.rollout(batch, generator=torch.Generator().manual_seed(7))
+    c = model.rollout(batch, noise=False)
+    L = batch.n_steps
+    assert a.hand.shape == (4, L + 1, 2) and a.hidden.shape == (4, L + 1, 12)
+    assert a.excitation.shape == (4, L, 6) and a.inputs.shape == (4, L, 28)
+    assert torch.equal(a.hand, b.hand) and not torch.equal(a.hand, c.hand)
+    assert torch.equal(a.hidden[:, 0], torch.zeros(4, 12)), "h_0 = 0"
+
+
+def test_a_few_training_steps_reduce_the_loss():
+    torch.manual_seed(0)
+    model = Teacher(TINY)
+    batch = make_batch("HalfReach", 8, movement_steps=50, delay_steps=25, seed=0)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    losses = []
+    for _ in range(15):
+        loss, _ = model.loss(model.rollout(batch, noise=False), batch.target)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.7 * losses[0], losses
+
+
+def _tiny_run(tmp_path, name, **kw):
+    cfg = TrainConfig(iterations=6, batch_size=3, eval_every=0, checkpoint_every=2, seed=3, lr=3e-3)
+    return train_teacher(tmp_path / name, TINY, cfg, progress=False, **kw)
+
+
+def test_resume_equals_uninterrupted(tmp_path):
+    whole = _tiny_run(tmp_path, "whole")
+    _tiny_run(tmp_path, "split", stop_after=3)
+    assert load_checkpoint(tmp_path / "split" / "checkpoint.pt", "teacher")["iteration"] == 3
+    resumed = train_teacher(tmp_path / "split", resume=True, progress=False)
+    for (k, a), (_, b) in zip(whole.state_dict().items(), resumed.state_dict().items()):
+        assert torch.equal(a, b), f"{k} differs after resume"
+
+
+def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
+    _tiny_run(tmp_path, "run", stop_after=2)
+    real_loss = Teacher.loss
+
+    def poisoned(self, out, target):
+        total, parts = real_loss(self, out, target)
+        return total * float("nan"), parts
+
+    monkeypatch.setattr(Teacher, "loss", poisoned)
+    with pytest.raises(NonFiniteLoss, match="last good checkpoint"):
+        train_teacher(tmp_path / "run", resume=True, progress=False)
+    assert load_checkpoint(tmp_path / "run" / "checkpoint.pt", "teacher")["iteration"] == 2
+
+
+def test_truncated_or_foreign_checkpoints_are_refused(tmp_path):
+    _tiny_run(tmp_path, "run", stop_after=2)
+    path = tmp_path / "run" / "checkpoint.pt"
+    data = path.read_bytes()
+    (tmp_path / "cut.pt").write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="truncated or corrupted"):
+        load_checkpoint(tmp_path / "cut.pt", "teacher")
+    with pytest.raises(CheckpointError, match="expected 'student'"):
+        load_checkpoint(path, "student")
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        load_checkpoint(tmp_path / "nothing.pt", "teacher")
+
+
+def test_shipped_files_with_a_bad_checksum_are_refused(tmp_path):
+    from cabra_models.checkpoint import ship_model
+
+    folder = ship_model(tmp_path / "t", kind="teacher", config=TINY, model=Teacher(TINY), history={"eval": []})
+    load_shipped(folder, "teacher")
+    weights = folder / "weights.safetensors"
+    raw = bytearray(weights.read_bytes())
+    raw[-1] ^= 0xFF
+    weights.write_bytes(bytes(raw))
+    with pytest.raises(CheckpointError, match="checksum"):
+        load_shipped(folder, "teacher")
+
+
+@pytest.mark.skipif(not (TEACHER_DIR / "manifest.json").exists(), reason="no shipped teacher yet")
+def test_shipped_teacher_reproduces_its_shipped_evaluation():
+    teacher = load_teacher()
+    shipped = json.loads((TEACHER_DIR / "config.json").read_text())["evaluation"]
+    tasks = ["HalfReach", "Figure8"]  # two tasks keep CI short; each task's delays are seeded on their own
+    ours = evaluate_teacher(teacher, tasks=tasks)
+    for task in tasks:
+        for key in ("whole", "movement_hold"):
+            assert ours[task][key] == pytest.approx(shipped[task][key], rel=1e-5), (task, key)
