@@ -219,6 +219,8 @@ class HavokOperator:
         Embedding and truncation.
     lamb : float
         Ridge.
+    modes : numpy.ndarray, shape (n_delays * features, rank)
+        The leading left singular vectors ``U`` of ``H^T`` (columns of the embedding).
     components : numpy.ndarray or None, shape (features, n_components)
         The PCA basis when the data were reduced, else ``None``.
 
@@ -237,12 +239,19 @@ class HavokOperator:
     delay_interval: int
     rank: int
     lamb: float
+    modes: np.ndarray = field(repr=False)
     components: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def eigenvalues(self) -> np.ndarray:
         """Eigenvalues of ``A_v`` (complex, unsorted)."""
         return np.linalg.eigvals(self.A_v)
+
+    @property
+    def full_operator(self) -> np.ndarray:
+        """``U S A_v S^-1 U^T`` in the embedding space: free of the singular-vector signs."""
+        s = self.singular_values
+        return (self.modes * s) @ self.A_v @ (self.modes / s).T
 
 
 def _pca_reduce(X: np.ndarray, n_components: int) -> tuple[np.ndarray, np.ndarray]:
@@ -366,7 +375,7 @@ def fit_operator(
     A_v = np.linalg.solve(gram, v_minus.T @ v_plus).T
     return HavokOperator(
         A_v=A_v, singular_values=s, n_delays=p, delay_interval=tau, rank=rank,
-        lamb=float(lamb), components=components,
+        lamb=float(lamb), modes=U, components=components,
     )
 
 
@@ -584,7 +593,7 @@ def _procrustes(
     Bp = E.T @ B @ E
     precond = 0.5 * _preconditioner(Bp)[np.triu_indices(n, 1)]
     if n_restarts is None:
-        n_restarts = 8 if n <= 32 else 0
+        n_restarts = 4 if n <= 32 else 0
     starts = [C @ E for C in _starts(A, B)]
     if n_restarts:
         rng = np.random.default_rng(seed)
@@ -651,7 +660,7 @@ def operator_distance(
         See the module docstring. "euclidean" is in [0, 2], "angular" in [0, pi].
     n_restarts : int or None, default None
         Extra random orthogonal starts (seeded by ``seed``) besides the closed-form ones;
-        ``None``: 8 for operators of size <= 32, else 0.
+        ``None``: 4 for operators of size <= 32, else 0.
     seed : int or None, default 0
         Seed for the random starts.
 

@@ -1,0 +1,264 @@
+"""DSA (cabra_analysis.dsa): properties, and agreement with dsa-metric 2.0.2 itself.
+
+The dsa-metric comparisons use small sizes so that its 1500-step Adam loop stays short.
+"""
+
+import numpy as np
+import pytest
+import xarray as xr
+from scipy.optimize import linear_sum_assignment
+
+from cabra_analysis import dims, dsa, rollouts
+
+SEEDS = [0, 1, 2]
+
+
+def trials(seed, n_units=6, n_time=50):
+    ds = rollouts.synthetic_rollouts(n_tasks=1, n_conditions=4, n_repeats=2, n_time=n_time,
+                                     n_units=n_units, seed=seed)
+    h = ds["hidden"].isel(task=0).stack(trial=(dims.CONDITION, dims.REPEAT))
+    return h.transpose("trial", dims.TIME, dims.UNIT).values
+
+
+def random_orthogonal(rng, n, det):
+    q, r = np.linalg.qr(rng.standard_normal((n, n)))
+    q = q * np.sign(np.diag(r))
+    if np.sign(np.linalg.det(q)) != det:
+        q[:, 0] = -q[:, 0]
+    return q
+
+
+def matched_gap(a, b):
+    cost = np.abs(a[:, None] - b[None, :])
+    i, j = linear_sum_assignment(cost)
+    return cost[i, j].max()
+
+
+# ---------------------------------------------------------------- embedding and operator
+def test_delay_embedding_layout_and_gram():
+    x = np.arange(12.0).reshape(1, 6, 2)
+    H = dsa.delay_embed(x, n_delays=3)
+    np.testing.assert_array_equal(H[0, 0], [4, 5, 2, 3, 0, 1])  # newest block first
+    assert H.shape == (1, 4, 6)
+    rng = np.random.default_rng(0)
+    X = rng.standard_normal((3, 25, 2))
+    for p, tau in [(1, 1), (4, 1), (3, 2), (4, 3)]:
+        Hf = dsa.delay_embed(X, p, tau).reshape(-1, 2 * p)
+        np.testing.assert_allclose(dsa.hankel_gram(X, p, tau), Hf.T @ Hf, atol=1e-10)
+    np.testing.assert_array_equal(dsa.delay_embed(X, 2, 3)[:, :, 2:], X[:, :-3])
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_operator_recovers_eigenvalues_of_a_linear_system(seed):
+    rng = np.random.default_rng(seed)
+    ev = 0.95 * np.exp(1j * np.array([0.1, 0.3, 0.6]))
+    blocks = np.zeros((6, 6))
+    for i, e in enumerate(ev):
+        blocks[2 * i:2 * i + 2, 2 * i:2 * i + 2] = [[e.real, -e.imag], [e.imag, e.real]]
+    Q = random_orthogonal(rng, 6, 1)
+    A = Q @ blocks @ Q.T
+    x = np.empty((5, 80, 6))
+    x[:, 0] = rng.standard_normal((5, 6))
+    for t in range(79):
+        x[:, t + 1] = x[:, t] @ A.T
+    op = dsa.fit_operator(x, n_delays=1, rank=6)
+    assert matched_gap(op.eigenvalues, np.concatenate([ev, ev.conj()])) < 1e-8
+
+
+def _float64_dsa_metric_operator(x, n_delays, rank):
+    import torch
+    from DSA.dmd import DMD
+
+    old = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)  # its Hankel buffer follows the default dtype
+    try:
+        model = DMD(x.copy(), n_delays=n_delays, rank=rank)
+        model.fit()
+        return model.A_v.numpy().copy(), model.A_havok_dmd.numpy().copy(), model.U.numpy().copy()
+    finally:
+        torch.set_default_dtype(old)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_operator_is_dsa_metric_algorithm(seed):
+    """The package's own algorithm, run in float64, gives our operator to 1e-9."""
+    x = trials(seed)
+    A_pkg, full_pkg, U_pkg = _float64_dsa_metric_operator(x, 5, 12)
+    op = dsa.fit_operator(x, n_delays=5, rank=12)
+    assert matched_gap(op.eigenvalues, np.linalg.eigvals(A_pkg)) < 1e-9
+    # A_v is defined up to D A_v D; the full-space operator U S A_v S^-1 U^T is not
+    np.testing.assert_allclose(op.full_operator, full_pkg, atol=1e-9)
+    D = np.sign(np.sum(op.modes * U_pkg[:, :12], axis=0))
+    np.testing.assert_allclose(D[:, None] * op.A_v * D[None, :], A_pkg, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_eigenvalues_agree_with_dsa_metric_float32(seed):
+    """Against dsa-metric 2.0.2 as shipped (float32), at a well-conditioned size."""
+    import torch
+    from DSA.dmd import DMD
+
+    x = trials(seed)
+    model = DMD(x.copy(), n_delays=2, rank=6)
+    model.fit()
+    ev_pkg = torch.linalg.eigvals(model.A_v.double()).numpy()
+    ev = dsa.fit_operator(x, n_delays=2, rank=6).eigenvalues
+    assert matched_gap(ev, ev_pkg) < 1e-6
+
+
+# ---------------------------------------------------------------- Procrustes properties
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("det", [1, -1])
+def test_similarity_transformed_copy_is_zero(seed, det):
+    rng = np.random.default_rng(seed)
+    for n in (8, 40):
+        A = rng.standard_normal((n, n)) / np.sqrt(n)
+        P = random_orthogonal(rng, n, det)
+        assert dsa.operator_distance(A, P @ A @ P.T) <= 1e-5
+        assert dsa.operator_distance(A, 3.0 * P @ A @ P.T, "angular") <= 1e-5
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_distance_is_symmetric_deterministic_and_bounded(seed):
+    rng = np.random.default_rng(seed)
+    A, B = rng.standard_normal((2, 10, 10))
+    dab = dsa.operator_distance(A, B)
+    assert dsa.operator_distance(A, B) == dab
+    assert dsa.operator_distance(B, A) == pytest.approx(dab, abs=1e-6)
+    assert 0 < dab <= 2
+    # a feasible C bounds the minimum from above: the identity
+    assert dab <= np.linalg.norm(A / np.linalg.norm(A) - B / np.linalg.norm(B)) + 1e-12
+    ang = dsa.operator_distance(A, B, "angular")
+    assert ang == pytest.approx(np.arccos(1 - dab ** 2 / 2), abs=1e-6)
+
+
+def test_wasserstein_is_squared_w2_of_eigenvalues():
+    A = np.diag([0.5, 0.9, -0.2])
+    B = np.diag([1.0, 0.4, -0.2])
+    # optimal matching 0.5-0.4, 0.9-1.0, -0.2--0.2: (0.01 + 0.01 + 0) / 3
+    assert dsa.operator_distance(A, B, "wasserstein") == pytest.approx(0.02 / 3, abs=1e-15)
+    # not normalised: scaling changes it
+    assert dsa.operator_distance(2 * A, B, "wasserstein") > 0.1
+    # smaller set zero-padded
+    assert dsa.operator_distance(np.diag([1.0]), np.diag([1.0, 0.5]), "wasserstein") == pytest.approx(0.125)
+
+
+# ---------------------------------------------------------------- compare(): API
+def test_compare_inputs_and_labels():
+    xs = {name: trials(s, n_time=30) for s, name in enumerate("abc")}
+    kw = dict(n_delays=3, rank=8, progress=False)
+    D = dsa.compare(xs, **kw)
+    assert D.dims == ("task", "task_other") and list(D.task.values) == ["a", "b", "c"]
+    np.testing.assert_allclose(D, D.T)
+    np.testing.assert_array_equal(np.diag(D), 0.0)
+    assert D.attrs["backend"] == "cabra" and D.attrs["n_delays"] == 3 and D.attrs["rank"] == 8
+    # list, DataArray along a dim, and torch tensors give the same numbers
+    L = dsa.compare(list(xs.values()), **kw)
+    np.testing.assert_allclose(L.values, D.values, atol=1e-12)
+    da = xr.DataArray(np.stack(list(xs.values())), dims=("net", "trial", "time", "unit"),
+                      coords={"net": ["a", "b", "c"]})
+    N = dsa.compare(da, dim="net", **kw)
+    assert N.dims == ("net", "net_other")
+    np.testing.assert_allclose(N.values, D.values, atol=1e-12)
+    import torch
+
+    T = dsa.compare([torch.from_numpy(v) for v in xs.values()], **kw)
+    np.testing.assert_allclose(T.values, D.values, atol=1e-12)
+    # two single systems: a 0-d result; X vs Y collections: rectangular
+    one = dsa.compare(xs["a"], xs["b"], **kw)
+    assert one.ndim == 0 and float(one) == pytest.approx(float(D.sel(task="a", task_other="b")), abs=1e-9)
+    rect = dsa.compare([xs["a"]], xs, **kw)
+    assert rect.shape == (1, 3)
+
+
+def test_compare_never_modifies_inputs():
+    x, y = trials(0, n_time=30), trials(1, n_time=30)
+    x0, y0 = x.copy(), y.copy()
+    for backend in ("cabra", "dsa-metric"):
+        dsa.compare(x, y, n_delays=2, rank=4, n_components=3, score_method="wasserstein",
+                    backend=backend, progress=False)
+        np.testing.assert_array_equal(x, x0)
+        np.testing.assert_array_equal(y, y0)
+    A = np.random.default_rng(0).standard_normal((5, 5))
+    A0 = A.copy()
+    dsa.operator_distance(A, A.T)
+    np.testing.assert_array_equal(A, A0)
+
+
+def test_pca_reduction_matches_manual_projection():
+    x, y = trials(0, n_units=8, n_time=30), trials(1, n_units=8, n_time=30)
+
+    def pca(z, m):
+        flat = z.reshape(-1, z.shape[-1])
+        c = flat - flat.mean(0)
+        return (c @ np.linalg.svd(c, full_matrices=False)[2][:m].T).reshape(z.shape[:2] + (m,))
+
+    kw = dict(n_delays=3, rank=6, progress=False)
+    a = dsa.compare(x, y, n_components=3, **kw)
+    b = dsa.compare(pca(x, 3), pca(y, 3), **kw)
+    assert float(a) == pytest.approx(float(b), abs=1e-7)
+
+
+def test_bad_input_messages():
+    x = trials(0, n_time=30)
+    kw = dict(progress=False)
+    bad = x.copy()
+    bad[0, 3, 1] = np.nan
+    with pytest.raises(ValueError, match="1 NaN"):
+        dsa.compare(bad, x, n_delays=2, **kw)
+    inf = x.copy()
+    inf[1, 1, 1] = np.inf
+    with pytest.raises(ValueError, match="infinite"):
+        dsa.compare([x, inf], n_delays=2, **kw)
+    with pytest.raises(ValueError, match=r"shape \(trials, time, features\) or \(time, features\)"):
+        dsa.compare(x[None], x, **kw)
+    with pytest.raises(ValueError, match="needs at least 41 time steps"):
+        dsa.compare(x, x, n_delays=40, **kw)
+    with pytest.raises(ValueError, match=r"larger than the embedding.*3 \* 6 = 18"):
+        dsa.compare(x, x, n_delays=3, rank=19, **kw)
+    with pytest.raises(ValueError, match="same size"):
+        dsa.compare(x, x[:, :, :4], n_delays=2, **kw)
+    with pytest.raises(ValueError, match="same size"):
+        dsa.operator_distance(np.eye(3), np.eye(4))
+    with pytest.raises(ValueError, match="score_method"):
+        dsa.compare(x, x, score_method="cosine", **kw)
+    with pytest.raises(ValueError, match="backend"):
+        dsa.compare(x, x, backend="torch", **kw)
+    with pytest.raises(ValueError, match="pass Y"):
+        dsa.compare(x, **kw)
+    da = xr.DataArray(x, dims=("trial", "step", "unit"))
+    with pytest.raises(ValueError, match="missing \\['time'\\]"):
+        dsa.compare(da, da, **kw)
+
+
+# ---------------------------------------------------------------- against dsa-metric 2.0.2
+def test_wasserstein_agrees_with_dsa_metric():
+    xs = [trials(s) for s in SEEDS]
+    kw = dict(n_delays=4, rank=10, score_method="wasserstein", progress=False)
+    ours = dsa.compare(xs, **kw)
+    theirs = dsa.compare(xs, backend="dsa-metric", **kw)
+    assert theirs.attrs["backend"] == "dsa-metric" and theirs.dims == ours.dims
+    assert (np.abs(ours - theirs) <= 1e-5 + 1e-4 * np.abs(theirs)).all()
+
+
+@pytest.mark.parametrize("score_method", ["euclidean", "angular"])
+def test_procrustes_never_above_dsa_metric(score_method):
+    """One pair per score (dsa-metric's Adam loop costs seconds per pair)."""
+    x, y = trials(0), trials(2)
+    kw = dict(n_delays=5, rank=12, score_method=score_method, progress=False)
+    ours = float(dsa.compare(x, y, **kw))
+    theirs = float(dsa.compare(x, y, backend="dsa-metric", seed=0, **kw))
+    assert ours <= theirs + 1e-4
+    assert abs(ours - theirs) < 2e-2  # same problem: the same neighbourhood
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("det", [1, -1])
+def test_rotated_observations_are_zero(seed, det):
+    """Y = X Q^T: the operators are equal up to D A_v D; dsa-metric 2.0.2 gives ~0.1 here."""
+    x = trials(seed)
+    Q = random_orthogonal(np.random.default_rng(100 + seed), x.shape[-1], det)
+    d = dsa.compare(x, x @ Q.T, n_delays=5, rank=12, progress=False)
+    assert float(d) <= 1e-4
+    ang = dsa.compare(x, x @ Q.T, n_delays=5, rank=12, score_method="angular", progress=False)
+    assert float(ang) <= 1e-4
