@@ -1,5 +1,9 @@
 """Benchmarks, run as commands (never as timed tests).
 
+``python -m cabra_models.bench teacher``
+    one teacher training iteration (batch 32, the longest trials, 385 steps), fused closed loop
+    against the plain-torch reference, split into plant, network and optimizer.
+
 ``python -m cabra_models.bench plant``
     motornet 0.3.0 against our arm on the same work in one run: batch 32, 200 steps of random
     excitations, forward + backward of a hand loss, 2 threads; prints both times and the ratio,
@@ -89,6 +93,75 @@ def bench_plant(batch: int = 32, steps: int = 200, threads: int = 2, repeats: in
     return results
 
 
+def bench_teacher(batch: int = 32, movement_steps: int = 260, delay_steps: int = 75, threads: int = 1,
+                  repeats: int = 5) -> dict[str, tuple[float, float]]:
+    """One teacher training iteration on the longest trials (L = 385 steps by default).
+
+    Times the fused closed loop (the training path) and the plain-torch reference, and splits
+    the fused iteration into plant (the arm kernels alone, forward and reverse, on the same
+    excitations), optimizer (clip + Adam step) and network (the rest).
+    """
+    from cabra_models.arm import _step_batch, _step_batch_backward
+    from cabra_models.tasks import make_batch
+    from cabra_models.teacher import Teacher
+
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    teacher = Teacher()
+    opt = torch.optim.Adam(teacher.parameters(), lr=1e-3)
+    trials = make_batch("FullReach", batch, movement_steps=movement_steps, delay_steps=delay_steps, seed=0)
+    res: dict[str, tuple[float, float]] = {}
+    last: dict[str, torch.Tensor] = {}
+
+    def iteration(fused: bool):
+        def run():
+            out = teacher.rollout(trials, generator=torch.Generator().manual_seed(1), fused=fused)
+            loss, _ = teacher.loss(out, trials.target)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            last["u"] = out.excitation.detach()
+        return run
+
+    def optimizer_only():
+        torch.nn.utils.clip_grad_norm_(teacher.parameters(), 1.0)
+        opt.step()
+
+    res["fused_fwd_bwd"] = _best_of(iteration(True), repeats)
+    res["optimizer"] = _best_of(optimizer_only, repeats)
+    res["eager_fwd_bwd"] = _best_of(iteration(False), max(2, repeats // 2))
+    arm, U = teacher.arm, last["u"].numpy()
+    S0 = arm.reset(batch_size=batch).numpy()
+
+    def plant_only():
+        L = U.shape[1]
+        S = np.empty((L + 1,) + S0.shape, dtype=S0.dtype)
+        S[0] = S0
+        for t in range(L):
+            _step_batch(S[t], np.ascontiguousarray(U[:, t]), S[t + 1], arm._packed)
+        g = np.zeros_like(S0, dtype=np.float64)
+        gS, gu = np.empty_like(g), np.empty((batch, 6))
+        for t in range(L - 1, -1, -1):
+            _step_batch_backward(S[t].astype(np.float64), np.ascontiguousarray(U[:, t], dtype=np.float64), g, gS,
+                                 gu, arm._packed)
+            g, gS = gS, g
+
+    res["plant"] = _best_of(plant_only, repeats)
+    res["steps"] = (float(trials.n_steps), float(trials.n_steps))
+    return res
+
+
+def _report_teacher(res: dict[str, tuple[float, float]], batch: int, threads: int) -> None:
+    L = int(res["steps"][0])
+    fused = res["fused_fwd_bwd"][0] + res["optimizer"][0]
+    print(f"teacher iteration: batch {batch}, {L} steps (the longest trials), {threads} thread(s), best of repeats")
+    print(f"  fused closed loop, whole iteration     {fused * 1e3:8.1f} ms")
+    print(f"    plant (arm kernels, fwd + bwd)       {res['plant'][0] * 1e3:8.1f} ms")
+    print(f"    network (RNN, loss, glue)            {(res['fused_fwd_bwd'][0] - res['plant'][0]) * 1e3:8.1f} ms")
+    print(f"    optimizer (clip + Adam)              {res['optimizer'][0] * 1e3:8.1f} ms")
+    eager = res["eager_fwd_bwd"][0] + res["optimizer"][0]
+    print(f"  plain-torch reference, whole iteration {eager * 1e3:8.1f} ms   ({eager / fused:.2f}x the fused path)")
+
+
 def _report_plant(res: dict[str, tuple[float, float]], batch: int, steps: int, threads: int) -> None:
     print(f"plant: batch {batch}, {steps} steps, {threads} threads, best (median) of repeats")
     ref = res.get("motornet_fwd_bwd")
@@ -118,6 +191,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--steps", type=int, default=200)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--repeats", type=int, default=5)
+    p = sub.add_parser("teacher", help="one teacher training iteration, split into plant / network / optimizer")
+    p.add_argument("--batch", type=int, default=32)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args(argv)
     load = os.getloadavg()[0]
     if load > 0.5:
@@ -125,6 +202,9 @@ def main(argv: list[str] | None = None) -> None:
     if args.what == "plant":
         res = bench_plant(args.batch, args.steps, args.threads, args.repeats)
         _report_plant(res, args.batch, args.steps, args.threads)
+    elif args.what == "teacher":
+        _report_teacher(bench_teacher(args.batch, threads=args.threads, repeats=args.repeats), args.batch,
+                        args.threads)
 
 
 if __name__ == "__main__":
