@@ -1,0 +1,271 @@
+"""The CABRA student: shapes, the detached recurrence, the phase mask, the decoder against
+``nn.LSTMCell``, training steps, exact resume, evaluation and the forced-code table."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from cabra_models.arm import Arm
+from cabra_models.checkpoint import load_checkpoint
+from cabra_models.rollout import Demonstrations
+from cabra_models.student import (EXT, RET, Student, StudentBatch, StudentConfig, adapter_ranks,
+                                  batch_from_demonstrations, evaluate_student, forced_codes)
+from cabra_models.train_student import (StudentTrainConfig, load_demonstrations, load_student_checkpoint,
+                                        train_student)
+
+TINY = StudentConfig(n_hidden=16, n_codes=4)
+
+
+def _student(cfg=TINY, seed=0):
+    torch.manual_seed(seed)
+    return Student(cfg)
+
+
+def _demos(tasks=(0, 1), delays=((5, 40), (10, 45)), n=6, seed=0) -> dict:
+    """Synthetic demonstrations: hand and feedback from an arm driven by random smooth excitations."""
+    from cabra_models.tasks import FULL_TASKS
+
+    arm, g = Arm(), torch.Generator().manual_seed(seed)
+    out = {}
+    for k in tasks:
+        for D, L in delays:
+            u = torch.sigmoid(torch.randn(n, L, 6, generator=g).cumsum(1) * 0.2 - 1.5)  # (n, L, 6)
+            s0 = arm.reset(batch_size=n)
+            states = arm.rollout(s0, u)  # (n, L, 42)
+            fb = torch.cat([arm.observe(s0)[:, None], arm.observe(states[:, :-1])], 1)  # (n, L, 14)
+            task = torch.zeros(n, L, 4)
+            task[:, 5:, 0] = 0.3 + 0.1 * k
+            task[:, 5 + D:, 1] = 1.0
+            task[:, 5:, 2:] = torch.randn(n, 1, 2, generator=g) * 0.1
+            obs = torch.cat([task, fb], -1)
+            hand = torch.cat([arm.hand(s0)[:, None], arm.hand(states)], 1)
+            out[FULL_TASKS[k], D] = Demonstrations(
+                task=FULL_TASKS[k], task_index=k, delay_steps=D, go_step=5 + D, midpoint=L // 2 + 3, obs=obs,
+                task_inputs=task.clone(), excitation=u, hand=hand, direction=torch.zeros(n))
+    return out
+
+
+@pytest.fixture(scope="module")
+def demos():
+    return _demos()
+
+
+@pytest.fixture(scope="module")
+def batch(demos):
+    return batch_from_demonstrations([demos["FullReach", 5], demos["FullCircleClk", 5]])
+
+
+def test_shapes(batch):
+    student = _student()
+    B, L = batch.obs.shape[:2]
+    enc, dec = student(batch, generator=torch.Generator().manual_seed(0))
+    assert enc.hidden.shape == (B, L, 16) and enc.boundary.shape == (B, L) and enc.sigma.shape == (B, L)
+    assert enc.code_logits.shape == (B, 2, 4) and enc.z.shape == (B, 2, 4) and enc.task_logits.shape == (B, 5)
+    assert dec.hand.shape == (B, L + 1, 2) and dec.activation.shape == (B, L + 1, 6)
+    assert dec.excitation.shape == (B, L, 6) and dec.hidden.shape == (B, L, 16)
+    assert student.diayn_features(dec.excitation, enc.sigma).shape == (B, 2, 18)
+    loss, parts = student.loss(batch, enc, dec)
+    assert loss.ndim == 0 and set(parts) >= {"hand", "kl_z", "kl_b", "rate", "muscle", "diayn", "excitation",
+                                             "task", "hand_l1"}
+
+
+def test_input_errors_name_expected_and_got(batch):
+    student = _student()
+    with pytest.raises(ValueError, match=r"obs: expected \(batch, time, 18\), got shape \(2, 3, 17\)"):
+        student.encode(torch.zeros(2, 3, 17), torch.zeros(2, 3, 6))
+    with pytest.raises(ValueError, match="z: expected shape"):
+        student.decode(batch.task_inputs, torch.zeros(1, 2, 4), torch.zeros(batch.obs.shape[:2]))
+    with pytest.raises(ValueError, match="StudentBatch.hand: expected shape"):
+        StudentBatch(obs=batch.obs, excitation=batch.excitation, task_inputs=batch.task_inputs,
+                     hand=batch.hand[:, :-1], task_index=batch.task_index, midpoint=batch.midpoint)
+    with pytest.raises(ValueError, match="residual_form"):
+        StudentConfig(residual_form="sum")
+
+
+def test_encoder_codes_respect_the_phase_split(batch):
+    student = _student()
+    with torch.no_grad():  # push the code head towards the wrong phase
+        student.code_head[2].bias.copy_(torch.tensor([-5.0, -5.0, 5.0, 5.0]))
+    for seed in range(10):
+        z = student.encode(batch.obs, batch.excitation, generator=torch.Generator().manual_seed(seed)).z
+        assert torch.all(z[:, 0, 2:] == 0) and torch.all(z[:, 1, :2] == 0)
+        assert torch.all(z.sum(-1) == 1)
+
+
+def test_decoder_equals_an_lstmcell_closed_loop_when_adapters_are_zero(batch):
+    """Independent reference: nn.LSTMCell with the core's weights, the same MLP, the same arm."""
+    student = _student().double()
+    with torch.no_grad():
+        student.adapter_out.zero_()
+    B, L = batch.obs.shape[:2]
+    z = torch.zeros(B, 2, 4, dtype=torch.float64)
+    z[:, 0, 1] = z[:, 1, 2] = 1
+    sigma = (torch.arange(L) >= 20).double().expand(B, L)
+    dec = student.decode(batch.task_inputs.double(), z, sigma)
+    cell = torch.nn.LSTMCell(16, 16).double()
+    cell.weight_ih.data, cell.weight_hh.data = student.core.weight_ih_l0.data, student.core.weight_hh_l0.data
+    cell.bias_ih.data, cell.bias_hh.data = student.core.bias_ih_l0.data, student.core.bias_hh_l0.data
+    arm = Arm()
+    s = arm.reset(batch_size=B, dtype=torch.float64)
+    h = c = torch.zeros(B, 16, dtype=torch.float64)
+    hands = [arm.hand(s)]
+    with torch.no_grad():
+        for t in range(L):
+            x = student.dec_in(torch.cat([batch.task_inputs[:, t].double(), arm.observe(s)], -1))
+            h, c = cell(x, (h, c))
+            s = arm.step(s, torch.sigmoid(student.readout(h)))
+            hands.append(arm.hand(s))
+    torch.testing.assert_close(dec.hand.detach(), torch.stack(hands, 1), rtol=0, atol=1e-10)
+
+
+def test_residual_forms_differ_as_specified(batch):
+    B, L = batch.obs.shape[:2]
+    z = torch.zeros(B, 2, 4)
+    z[:, 0, 0] = z[:, 1, 3] = 1
+    sigma = (torch.arange(L) >= 20).float().expand(B, L)
+    perturb = _student(StudentConfig(n_hidden=16, n_codes=4, residual_form="perturb"))
+    accum = _student(StudentConfig(n_hidden=16, n_codes=4, residual_form="accumulate"))
+    with torch.no_grad():
+        a, p = accum.decode(batch.task_inputs, z, sigma), perturb.decode(batch.task_inputs, z, sigma)
+    assert (a.hidden - p.hidden).abs().max() > 1e-3
+    # accumulate: h~_t - h~_{t-1} is the adapter perturbation alone; with zero adapters h~ stays 0
+    with torch.no_grad():
+        accum.adapter_out.zero_()
+        a0 = accum.decode(batch.task_inputs, z, sigma)
+    assert torch.all(a0.hidden == 0)
+    torch.testing.assert_close(a0.excitation, torch.sigmoid(accum.readout.bias).expand(B, L, 6))
+
+
+def _grads(student, loss):
+    student.zero_grad(set_to_none=True)
+    loss.backward()
+    return {n: (p.grad.abs().sum().item() if p.grad is not None else 0.0) for n, p in student.named_parameters()}
+
+
+RECURRENT = ("core.weight_ih_l0", "core.weight_hh_l0", "core.bias_ih_l0", "core.bias_hh_l0")
+
+
+@pytest.mark.parametrize("detach", [True, False])
+def test_decoder_pass_leaves_the_recurrence_alone(batch, detach):
+    student = _student(StudentConfig(n_hidden=16, n_codes=4, detach_recurrence=detach))
+    enc = student.encode(batch.obs, batch.excitation, generator=torch.Generator().manual_seed(0))
+    z, sigma = enc.z.detach().requires_grad_(True), enc.sigma.detach()
+    dec = student.decode(batch.task_inputs, z, sigma)
+    g = _grads(student, (dec.hand - batch.hand).abs().mean() + dec.hidden.abs().mean())
+    for name in RECURRENT:
+        assert (g[name] == 0) == detach, name
+    for name in ("dec_in.0.weight", "dec_in.2.weight", "adapter_in", "adapter_out", "readout.weight"):
+        assert g[name] > 0, name
+    assert z.grad is not None and z.grad.abs().sum() > 0  # the codes get a (straight-through) gradient
+    # gradients still flow through time: an early excitation moves a late hand
+    enc2 = student.encode(batch.obs, batch.excitation, generator=torch.Generator().manual_seed(0))
+    assert all(v == 0 for k, v in g.items() if k.startswith(("enc_in", "boundary_head", "code_head")))
+    # the encoder pass shapes the recurrence
+    g_enc = _grads(student, enc2.task_logits.square().sum() + enc2.code_logits.square().sum())
+    for name in RECURRENT:
+        assert g_enc[name] > 0, name
+
+
+def test_gradient_flows_back_through_time(batch):
+    student = _student()
+    B, L = batch.obs.shape[:2]
+    task_inputs = batch.task_inputs.clone().requires_grad_(True)
+    z = torch.zeros(B, 2, 4)
+    z[:, 0, 0] = z[:, 1, 2] = 1
+    dec = student.decode(task_inputs, z, (torch.arange(L) >= 20).float().expand(B, L))
+    dec.hand[:, -1].sum().backward()
+    assert task_inputs.grad[:, 5].abs().sum() > 0  # step 5's inputs reach the last hand sample
+
+
+def test_sparse_evaluation_path_equals_the_dense_one(batch):
+    student = _student()
+    B, L = batch.obs.shape[:2]
+    z = torch.zeros(B, 2, 4)
+    z[:, 0, 1], z[:B // 2, 1, 2], z[B // 2:, 1, 3] = 1, 1, 1
+    sigma = (torch.arange(L) >= 17).float().expand(B, L)
+    dense = student.decode(batch.task_inputs, z, sigma)  # grad enabled: every adapter, weighted
+    with torch.no_grad():
+        sparse = student.decode(batch.task_inputs, z, sigma)  # only the active adapter per row
+    torch.testing.assert_close(sparse.hand, dense.hand.detach(), rtol=0, atol=1e-5)
+    torch.testing.assert_close(sparse.hidden, dense.hidden.detach(), rtol=0, atol=1e-5)
+
+
+def test_a_few_steps_reduce_the_loss(batch):
+    student = _student()
+    opt = torch.optim.Adam(student.parameters(), lr=1e-2)
+    losses = []
+    for i in range(12):
+        enc, dec = student(batch, generator=torch.Generator().manual_seed(i % 2))
+        loss, _ = student.loss(batch, enc, dec)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert np.mean(losses[-3:]) < 0.9 * np.mean(losses[:3]), losses
+
+
+def _data(demos):
+    return {"train": demos, "heldout": _demos(n=4, seed=1)}
+
+
+SCHEDULE = dict(iterations=6, batch_size=5, lr=3e-3, lr_final=1e-3, warm_iterations=2, eval_every=3,
+                checkpoint_every=2, snapshot_every=3)
+
+
+def test_resume_equals_uninterrupted(tmp_path, demos):
+    tc = StudentTrainConfig(**SCHEDULE)
+    full = train_student(tmp_path / "a", model_config=TINY, train_config=tc, data=_data(demos), progress=False)
+    train_student(tmp_path / "b", model_config=TINY, train_config=tc, data=_data(demos), progress=False,
+                  stop_after=3)
+    # the second call reads the stored demonstrations and the Adam state
+    resumed = train_student(tmp_path / "b", resume=True, progress=False)
+    for (k, v), (_, w) in zip(full.state_dict().items(), resumed.state_dict().items()):
+        assert torch.equal(v, w), k
+    pa = load_checkpoint(tmp_path / "a" / "checkpoint.pt", kind="student")
+    pb = load_checkpoint(tmp_path / "b" / "checkpoint.pt", kind="student")
+    assert pa["iteration"] == pb["iteration"] == 6
+    assert [e["mean"] for e in pa["history"]["eval"]] == [e["mean"] for e in pb["history"]["eval"]]
+    ev = pa["history"]["eval"][-1]
+    assert set(ev["ranks"]) == {"core_mean", "core_se", "adapter_mean", "adapter_se", "union_mean", "union_se"}
+    assert sorted(p.name for p in (tmp_path / "a" / "snapshots").iterdir()) == ["iter_000003.safetensors",
+                                                                               "iter_000006.safetensors"]
+    rebuilt = load_student_checkpoint(tmp_path / "a" / "checkpoint.pt")
+    assert rebuilt.config == TINY
+    stored = load_demonstrations(tmp_path / "a" / "demonstrations.pt")
+    assert torch.equal(stored["train"]["FullReach", 5].hand, demos["FullReach", 5].hand)
+
+
+def test_non_finite_loss_stops_training(tmp_path, demos):
+    from cabra_models.train import NonFiniteLoss
+
+    bad = {k: Demonstrations(**{**v.__dict__, "hand": v.hand * float("nan")}) for k, v in demos.items()}
+    with pytest.raises(NonFiniteLoss, match="iteration 0"):
+        train_student(tmp_path, model_config=TINY, train_config=StudentTrainConfig(**SCHEDULE),
+                      data={"train": bad, "heldout": bad}, progress=False)
+
+
+def test_evaluation_and_forced_codes_agree_at_the_natural_pair(demos):
+    student = _student()
+    with torch.no_grad():  # make the natural codes (1, 3) for every trial
+        student.code_head[2].weight.zero_()
+        student.code_head[2].bias.copy_(torch.tensor([0.0, 3.0, 0.0, 3.0]))
+    ev = evaluate_student(student, demos)
+    assert set(ev["tasks"]) == {"FullReach", "FullCircleClk"}
+    for v in ev["tasks"].values():
+        assert v["code_pair"] == (1, 3) and v["code_agreement"] == 1.0
+    assert ev["distinct_ext_codes"] == 1
+    table = forced_codes(student, demos)
+    assert table.dims == ("task", EXT, RET) and table.shape == (2, 2, 2)
+    assert table.coords[EXT].values.tolist() == [0, 1] and table.coords[RET].values.tolist() == [2, 3]
+    assert table.coords["task"].values.tolist() == ["FullReach", "FullCircleClk"]
+    for task, v in ev["tasks"].items():
+        np.testing.assert_allclose(float(table.sel(task=task, ext=1, ret=3)), v["hand_l1"], rtol=1e-5)
+    assert float(table.std()) > 0  # the codes matter
+
+
+def test_adapter_ranks_are_bounded(demos):
+    student = _student()
+    ev = evaluate_student(student, demos, record=True)
+    r = adapter_ranks(student, ev["rollouts"], time_stride=2, n_boot=3)
+    assert 1 <= r["adapter_mean"] <= 16 and 1 <= r["core_mean"] <= 16 and r["union_mean"] >= r["adapter_mean"]
