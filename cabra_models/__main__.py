@@ -30,11 +30,6 @@ def _add_dataclass_flags(parser: argparse.ArgumentParser, cls) -> None:
                             help=f"default {f.default}")
 
 
-def _from_flags(cls, args) -> object:
-    values = {f.name: getattr(args, f.name) for f in dataclasses.fields(cls) if getattr(args, f.name) is not None}
-    return cls(**values)
-
-
 def _print_table(ev: dict[str, dict[str, float]]) -> None:
     import numpy as np
 
@@ -73,7 +68,17 @@ def main(argv: list[str] | None = None) -> int:
         from cabra_models.train import NonFiniteLoss, train_teacher
 
         try:
-            train_teacher(args.out, train_config=_from_flags(TrainConfig, args), resume=args.resume,
+            overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig)
+                         if getattr(args, f.name) is not None}
+            config = None
+            if args.resume and overrides:  # change the stored schedule of the run being resumed
+                from cabra_models.checkpoint import load_checkpoint
+
+                stored = load_checkpoint(args.out / "checkpoint.pt", kind="teacher")["train_config"]
+                config = TrainConfig(**{**stored, **overrides})
+            elif not args.resume:
+                config = TrainConfig(**overrides)
+            train_teacher(args.out, train_config=config, resume=args.resume,
                           progress=not args.quiet, stop_after=args.stop_after)
         except NonFiniteLoss as err:
             print(f"stopped: {err}", file=sys.stderr)

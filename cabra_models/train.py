@@ -90,7 +90,8 @@ def train_teacher(out_dir: str | Path, model_config: TeacherConfig | None = None
     ----------
     out_dir : path
         Run folder. With ``resume=True`` the run continues from its checkpoint, to the same result
-        an uninterrupted run reaches.
+        an uninterrupted run reaches; a ``train_config`` given with ``resume`` replaces the stored
+        schedule (to lengthen or shorten a run), with a warning.
     stop_after : int, optional
         Stop (with a checkpoint) after this many iterations in this call; for tests and sessions.
     """
@@ -102,7 +103,14 @@ def train_teacher(out_dir: str | Path, model_config: TeacherConfig | None = None
     if resume and ckpt_path.exists():
         payload = load_checkpoint(ckpt_path, kind="teacher")
         model_config = TeacherConfig(**payload["config"])
-        train_config = TrainConfig(**payload["train_config"])
+        stored = TrainConfig(**payload["train_config"])
+        if train_config is not None and train_config != stored:
+            changed = {k: v for k, v in dataclasses.asdict(train_config).items()
+                       if v != getattr(stored, k)}
+            log.warning("resuming with a changed schedule %s: the run no longer equals an uninterrupted one",
+                        changed)
+            stored = train_config
+        train_config = stored
         teacher = Teacher(model_config)
         teacher.load_state_dict(payload["model"])
         optimizer = torch.optim.Adam(teacher.parameters(), lr=train_config.lr)
