@@ -69,7 +69,10 @@ def effective_rank_np(X: np.ndarray, threshold: float = 0.95, center: bool = Tru
     check_finite(X, "X")
     if center:
         X = X - X.mean(axis=-2, keepdims=True)
-    s2 = np.linalg.svd(X, compute_uv=False) ** 2  # (..., min(samples, features))
+    # squared singular values = eigenvalues of the smaller Gram matrix (BLAS-3, fast)
+    Xt = np.swapaxes(X, -1, -2)
+    gram = Xt @ X if X.shape[-2] >= X.shape[-1] else X @ Xt
+    s2 = np.clip(np.linalg.eigvalsh(gram)[..., ::-1], 0.0, None)  # (..., min(samples, features))
     total = s2.sum(axis=-1, keepdims=True)
     if np.any(total == 0):
         raise ValueError("X: has zero variance (constant data): effective rank is undefined")
@@ -168,9 +171,10 @@ def effective_rank(
         raise TypeError(f"expected an xarray.DataArray, got {type(da).__name__}")
     trial_dims = list(trial_dims)
     require_dims(da, trial_dims + [time_dim, feature_dim], "da")
-    stacked = da.stack({dims.TRIAL: trial_dims}) if trial_dims else da.expand_dims(dims.TRIAL)
-    stacked = stacked.drop_vars([c for c in stacked.coords if dims.TRIAL in stacked[c].dims])
-    core = [dims.TRIAL, time_dim, feature_dim]
+    tmp = "__trials__"  # private name: trial_dims may already contain "trial"
+    stacked = da.stack({tmp: trial_dims}) if trial_dims else da.expand_dims(tmp)
+    stacked = stacked.drop_vars([c for c in stacked.coords if tmp in stacked[c].dims])
+    core = [tmp, time_dim, feature_dim]
 
     def _full(x: np.ndarray) -> np.ndarray:
         return effective_rank_np(x.reshape(x.shape[:-3] + (-1, x.shape[-1])), threshold, center)

@@ -70,6 +70,9 @@ def principal_components_np(X: np.ndarray, m: int, center: bool = True) -> np.nd
         raise ValueError(f"m={m} is larger than the number of features {X.shape[-1]}")
     if center:
         X = X - X.mean(axis=-2, keepdims=True)
+    if X.shape[-2] >= X.shape[-1]:  # eigenvectors of the (features x features) Gram: BLAS-3
+        _, vec = np.linalg.eigh(np.swapaxes(X, -1, -2) @ X)
+        return vec[..., ::-1][..., :m]
     _, _, vt = np.linalg.svd(X, full_matrices=False)
     return np.swapaxes(vt[..., :m, :], -1, -2)
 

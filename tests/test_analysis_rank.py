@@ -56,6 +56,13 @@ def test_bootstrap_dataset_is_seeded_and_labelled():
     assert a.attrs["n_boot"] == 5 and a.attrs["seed"] == 7
 
 
+def test_single_trial_dim_named_trial():
+    X = np.random.default_rng(0).standard_normal((2, 6, 10, 5))
+    da = xr.DataArray(X, dims=("task", "trial", "time", "unit"))
+    er = rank.effective_rank(da, trial_dims=("trial",), n_boot=3)
+    np.testing.assert_array_equal(er["rank"], rank.effective_rank_np(X.reshape(2, 60, 5)))
+
+
 def test_bootstrap_resamples_trials():
     # trial k lives on axis k only: resampling trials changes the rank
     X = np.zeros((6, 10, 6))
