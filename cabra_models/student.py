@@ -171,6 +171,122 @@ def _mlp(n_in: int, n_hidden: int, n_out: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(n_in, n_hidden), nn.ReLU(), nn.Linear(n_hidden, n_out))
 
 
+class _Deferred:
+    """A weight matrix used at every decoder step whose gradient is formed once, from all steps.
+
+    Autograd would form ``x_t^T g_t`` (an outer product over the batch) and add it into the
+    weight's gradient at every step; here each step's backward only stashes ``(x_t, g_t)`` and one
+    ``X^T G`` over all steps gives the same gradient (a big matmul instead of L small ones).
+    """
+
+    def __init__(self, W: torch.Tensor):  # W (in, out) or (groups, in, out)
+        self.xs: list[torch.Tensor] = []
+        self.gs: list[torch.Tensor] = []
+        self.active = W.requires_grad and torch.is_grad_enabled()
+        self.W = _Collect.apply(W, self) if self.active else W
+
+    def mm(self, x: torch.Tensor) -> torch.Tensor:
+        return _StepMM.apply(x, self.W, self) if self.active else x @ self.W
+
+
+class _Collect(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, W, deferred):
+        ctx.deferred = deferred
+        ctx.set_materialize_grads(False)
+        return W.clone()
+
+    @staticmethod
+    def backward(ctx, _unused):  # runs after every step's backward (they all depend on its output)
+        d = ctx.deferred
+        if not d.xs:
+            return None, None
+        grad = torch.cat(d.xs, -2).transpose(-1, -2) @ torch.cat(d.gs, -2)  # sum over steps of x^T g
+        d.xs.clear()
+        d.gs.clear()
+        return grad, None
+
+
+class _StepMM(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x, W, deferred):
+        ctx.save_for_backward(x, W)
+        ctx.deferred = deferred
+        return x @ W
+
+    @staticmethod
+    def backward(ctx, g):
+        x, W = ctx.saved_tensors
+        ctx.deferred.xs.append(x)
+        ctx.deferred.gs.append(g)
+        return (g @ W.transpose(-1, -2) if ctx.needs_input_grad[0] else None), None, None
+
+
+def _padded_groups(codes: torch.Tensor, n_codes: int) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """Rows grouped by code (B,) in a padded (n_codes, n_max) layout: the row feeding each slot
+    (padding slots repeat row 0 and are never read back) and each row's slot."""
+    counts = torch.bincount(codes, minlength=n_codes)  # (P,)
+    n_max = int(counts.max())
+    order = torch.argsort(codes, stable=True)
+    starts = torch.cumsum(counts, 0) - counts  # (P,)
+    rank = torch.arange(codes.numel()) - starts[codes[order]]  # rank of each sorted row within its code
+    slot = torch.empty_like(codes)
+    slot[order] = codes[order] * n_max + rank
+    feed = torch.zeros(n_codes * n_max, dtype=torch.long)
+    feed[slot] = torch.arange(codes.numel())
+    return feed, slot, n_max
+
+
+def _grouped_delta(h: torch.Tensor, feed: torch.Tensor, slot: torch.Tensor, n_max: int,
+                   W_in: "_Deferred", W_out: "_Deferred") -> torch.Tensor:
+    """Delta_{k_b}(h_b) for each row b by two batched matmuls over the codes: (B, H) -> (B, H)."""
+    H = h.shape[1]
+    x = h.index_select(0, feed).view(-1, n_max, H)  # (P, n_max, H)
+    y = W_out.mm(torch.tanh(W_in.mm(x)))  # (P, n_max, H)
+    return y.view(-1, H).index_select(0, slot)
+
+
+class _CodeGradient(torch.autograd.Function):
+    """Zeros (B, L, H) whose backward gives the mixing weights w (B, L, K) the gradient of the codes
+    that are *not* selected: dL/dw[b, t, k] = <g[b, t], Delta_k(h_t[b])>.
+
+    With straight-through one-hot codes those terms have zero value (w = 0), so they contribute
+    nothing forward and nothing to h or the adapter weights; only the codes' gradient needs them.
+    The backward runs after every step's (each step consumes the output), when all core states
+    h_t are known, and computes the K adapters on all steps in two large matmuls.
+    """
+
+    @staticmethod
+    def forward(ctx, w, k_seg, adapter_in, adapter_out, cores):
+        ctx.save_for_backward(k_seg, adapter_in, adapter_out)
+        ctx.cores = cores
+        ctx.set_materialize_grads(False)
+        B, L, _ = w.shape
+        return w.new_zeros(B, L, adapter_in.shape[1])
+
+    @staticmethod
+    def backward(ctx, G):  # G (B, L, H)
+        if G is None:
+            return None, None, None, None, None
+        k_seg, W_in, W_out = ctx.saved_tensors
+        K, H, _ = W_in.shape
+        hs = torch.stack(ctx.cores, 1)  # (B, L, H)
+        B, L, _ = hs.shape
+        W_in_all = W_in.permute(2, 0, 1).reshape(H, K * H)  # (H, K H)
+        W_out_cat = W_out.permute(1, 0, 2).reshape(H, K * H)  # (H, K H): block k = W_out_k
+        grad = torch.empty(B * L, K, dtype=G.dtype)
+        flat_h, flat_g = hs.reshape(B * L, H), G.reshape(B * L, H)
+        step = 4096
+        for a in range(0, B * L, step):  # chunks bound the (rows, K H) temporaries
+            U = torch.tanh(flat_h[a:a + step] @ W_in_all)  # (n, K H)
+            GW = flat_g[a:a + step] @ W_out_cat  # (n, K H): <g, W_out_k u> = (g W_out_k) . u
+            grad[a:a + step] = (U * GW).view(-1, K, H).sum(-1)
+        grad = grad.view(B, L, K)
+        grad.scatter_(2, k_seg[:, None, :].expand(B, L, k_seg.shape[1]), 0.0)  # selected: in the graph
+        ctx.cores.clear()
+        return grad, None, None, None, None
+
+
 class Student(nn.Module):
     """Encoder, adapter bank and closed-loop decoder around one shared ``nn.LSTM`` core."""
 
@@ -228,12 +344,17 @@ class Student(nn.Module):
 
     # ------------------------------------------------------------------ decoder
     def decode(self, task_inputs: torch.Tensor, z: torch.Tensor, sigma: torch.Tensor, *,
-               record_core: bool = False) -> DecoderRollout:
+               record_core: bool = False, _dense: bool = False) -> DecoderRollout:
         """Closed-loop rollout under codes ``z`` (B, M, K) and segment mask ``sigma`` (B, L).
 
         The decoder reads ``task_inputs`` (B, L, 4) and its own arm's feedback, never the rule or
         the teacher's commands. With ``config.detach_recurrence`` the LSTM weights enter as
         constants: gradients flow through time, into the decoder MLP, adapters and readout only.
+
+        With one-hot (straight-through) codes only the two selected adapters run at each step; the
+        codes' straight-through gradient, which needs every adapter's output, is formed once from
+        all steps after the loop (:class:`_CodeGradient`). ``_dense=True`` runs every adapter at
+        every step instead (the reference the tests compare against).
         """
         cfg, arm = self.config, self.arm
         H, K = cfg.n_hidden, cfg.n_codes
@@ -254,17 +375,37 @@ class Student(nn.Module):
         A_T = (W_ih @ W2).T  # (H, 4H)
         gate_bias = W_ih @ b2 + b_ih + b_hh  # (4H,)
         W_hh_T = W_hh.T  # (H, 4H)
-        W_fb = W1[:, N_TASK_OBS:].T  # (14, H)
+        W_fb = _Deferred(W1[:, N_TASK_OBS:].T)  # (14, H)
+        A_T = _Deferred(A_T)
         pre = torch.addmm(b1, task_inputs.reshape(B * L, N_TASK_OBS), W1[:, :N_TASK_OBS].T).view(B, L, H)
-        W_r_T, b_r = self.readout.weight.T, self.readout.bias  # (H, 6), (6,)
+        W_r_T, b_r = _Deferred(self.readout.weight.T), self.readout.bias  # (H, 6), (6,)
         # adapter mixing weights of every step, (B, L, K)
         w = (1 - sigma)[..., None] * z[:, None, 0] + sigma[..., None] * z[:, None, 1]
         use = cfg.use_adapters
+        mode = None
         if use:
-            W_in_all = self.adapter_in.permute(2, 0, 1).reshape(H, K * H)  # (H, K H): block k = W_in_k^T
-            W_out_all = self.adapter_out.transpose(1, 2).reshape(K * H, H)  # (K H, H): block k = W_out_k^T
-            sparse = not torch.is_grad_enabled() and bool(((w == 0) | (w == 1)).all() and (w.sum(-1) == 1).all())
-            active = w.argmax(-1) if sparse else None  # (B, L): one adapter per row and step (evaluation)
+            zd = z.detach()  # straight-through codes are one-hot up to rounding (1 - s + s)
+            one_hot = bool((zd - F.one_hot(zd.argmax(-1), K).to(zd.dtype)).abs().max() <= 1e-6)
+            if not torch.is_grad_enabled() and bool(((w == 0) | (w == 1)).all() and (w.sum(-1) == 1).all()):
+                mode = "sparse"  # evaluation: one adapter per row and step
+                active = w.argmax(-1)  # (B, L)
+            elif one_hot and cfg.phase_split and not _dense:
+                mode = "active"  # training: the two selected adapters; the codes' gradient in one batch
+                k_seg = z.detach().argmax(-1)  # (B, M) selected codes
+                w_act = torch.gather(w, 2, k_seg[:, None, :].expand(B, L, 2))  # (B, L, 2) their weights
+                P = cfg.codes_per_segment
+                groups = [_padded_groups(k_seg[:, m] - m * P, P) for m in range(2)]
+                banks = [(_Deferred(self.adapter_in[m * P:(m + 1) * P].transpose(1, 2)),  # (P, H_in, H_out)
+                          _Deferred(self.adapter_out[m * P:(m + 1) * P].transpose(1, 2))) for m in range(2)]
+                cores_for_grad: list[torch.Tensor] = []
+                inject = _CodeGradient.apply(w, k_seg, self.adapter_in, self.adapter_out, cores_for_grad)  # zeros (B, L, H)
+                extra = zip(w_act.unbind(1), inject.unbind(1))
+            else:
+                mode = "dense"  # every adapter, weighted by w
+                W_in_all = _Deferred(self.adapter_in.permute(2, 0, 1).reshape(H, K * H))  # (H, K H): block k = W_in_k^T
+                W_out_all = _Deferred(self.adapter_out.transpose(1, 2).reshape(K * H, H))  # (K H, H): block k = W_out_k^T
+        if mode != "active":
+            extra = ((None, None) for _ in range(L))
         accumulate = cfg.residual_form == "accumulate"
         dtype = W_hh.dtype
         state = arm.reset(batch_size=B, dtype=dtype)
@@ -272,14 +413,18 @@ class Student(nn.Module):
         ht = torch.zeros(B, H, dtype=dtype)
         c = torch.zeros(B, H, dtype=dtype)
         states, hts, exc, cores = [], [], [], []
-        for t, (pre_t, w_t) in enumerate(zip(pre.unbind(1), w.unbind(1))):
-            a1 = torch.relu(torch.addmm(pre_t, arm.observe(state), W_fb))  # (B, H)
-            gates = torch.addmm(torch.addmm(gate_bias, a1, A_T), ht, W_hh_T)  # (B, 4H): i, f, g, o
+        for t, (pre_t, w_t, (wa_t, inj_t)) in enumerate(zip(pre.unbind(1), w.unbind(1), extra)):
+            a1 = torch.relu(pre_t + W_fb.mm(arm.observe(state)))  # (B, H)
+            gates = torch.addmm(A_T.mm(a1) + gate_bias, ht, W_hh_T)  # (B, 4H): i, f, g, o
             sg = torch.sigmoid(gates)
             c = sg[:, H:2 * H] * c + sg[:, :H] * torch.tanh(gates[:, 2 * H:3 * H])
             h = sg[:, 3 * H:] * torch.tanh(c)  # (B, H)
             if use:
-                if sparse:
+                if mode == "active":
+                    cores_for_grad.append(h.detach())
+                    delta = (wa_t[:, :1] * _grouped_delta(h, *groups[0], *banks[0])
+                             + wa_t[:, 1:] * _grouped_delta(h, *groups[1], *banks[1]) + inj_t)
+                elif mode == "sparse":
                     delta = torch.zeros_like(h)
                     a_t = active[:, t]
                     for k in a_t.unique().tolist():
@@ -287,12 +432,12 @@ class Student(nn.Module):
                         hk = h.index_select(0, rows)
                         delta.index_copy_(0, rows, torch.tanh(hk @ self.adapter_in[k].T) @ self.adapter_out[k].T)
                 else:
-                    u = torch.tanh(h @ W_in_all).view(B, K, H) * w_t[:, :, None]  # (B, K, H)
-                    delta = u.view(B, K * H) @ W_out_all  # (B, H)
+                    u = torch.tanh(W_in_all.mm(h)).view(B, K, H) * w_t[:, :, None]  # (B, K, H)
+                    delta = W_out_all.mm(u.view(B, K * H))  # (B, H)
                 ht = (ht if accumulate else h) + delta
             else:
                 ht = h
-            u_t = torch.sigmoid(torch.addmm(b_r, ht, W_r_T))  # (B, 6)
+            u_t = torch.sigmoid(W_r_T.mm(ht) + b_r)  # (B, 6)
             state = arm.step(state, u_t)
             states.append(state)
             hts.append(ht)

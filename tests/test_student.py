@@ -269,3 +269,26 @@ def test_adapter_ranks_are_bounded(demos):
     ev = evaluate_student(student, demos, record=True)
     r = adapter_ranks(student, ev["rollouts"], time_stride=2, n_boot=3)
     assert 1 <= r["adapter_mean"] <= 16 and 1 <= r["core_mean"] <= 16 and r["union_mean"] >= r["adapter_mean"]
+
+
+@pytest.mark.parametrize("form", ["perturb", "accumulate"])
+def test_selected_adapter_path_has_the_dense_gradients(batch, form):
+    """Training runs only the two selected adapters per step and forms the codes' straight-through
+    gradient after the loop; every gradient must equal running all K adapters at every step."""
+    student = _student(StudentConfig(n_hidden=16, n_codes=4, residual_form=form)).double()
+    obs, exc = batch.obs.double(), batch.excitation.double()
+    grads = []
+    for dense in (False, True):
+        enc = student.encode(obs, exc, generator=torch.Generator().manual_seed(3))
+        assert enc.sigma.requires_grad and enc.z.requires_grad
+        dec = student.decode(batch.task_inputs.double(), enc.z, enc.sigma, _dense=dense)
+        loss = (dec.hand - batch.hand.double()).abs().mean() + dec.excitation.square().mean()
+        student.zero_grad(set_to_none=True)
+        loss.backward()
+        grads.append({n: p.grad.clone() for n, p in student.named_parameters() if p.grad is not None})
+    fast, dense = grads
+    assert fast.keys() == dense.keys() and "code_head.2.weight" in dense and "boundary_head.2.weight" in dense
+    for name in dense:
+        scale = dense[name].abs().max()
+        assert scale > 0, name
+        assert (fast[name] - dense[name]).abs().max() <= 1e-9 * scale + 1e-15, name  # boundary bias: 0 in exact maths
