@@ -1,4 +1,4 @@
-"""Command line: ``python -m cabra_models {train-teacher,eval-teacher,ship-teacher} ...``.
+"""Command line: ``python -m cabra_models {train-teacher,eval-teacher,ship-teacher,train-student,eval-student,ship-student} ...``.
 
 Examples
 --------
@@ -10,6 +10,11 @@ Train (resumable; Ctrl-C or a lost session loses at most ``--checkpoint-every`` 
 Evaluate the shipped teacher (prints the per-task held-out table)::
 
     python -m cabra_models eval-teacher
+
+Train and evaluate the student (demonstrations recorded once from the teacher, into the run)::
+
+    python -m cabra_models train-student --out runs/student --teacher runs/teacher/best.pt
+    python -m cabra_models eval-student --checkpoint runs/student/best.pt --forced
 """
 from __future__ import annotations
 
@@ -61,6 +66,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("checkpoint", type=Path)
     p.add_argument("--dest", type=Path, default=DATA_DIR / "teacher")
 
+    _add_student_commands(sub)
+
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(message)s")
 
@@ -95,6 +102,122 @@ def main(argv: list[str] | None = None) -> int:
         from cabra_models.shipped import ship_teacher
 
         print(ship_teacher(args.checkpoint, args.dest))
+        return 0
+    if args.command in ("train-student", "eval-student", "ship-student"):
+        return _run_student_command(args)
+    return 2
+
+
+# ---- the student (train-student, eval-student, ship-student) ------------------------------------
+def _bool(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+def _add_flags(parser: argparse.ArgumentParser, cls, prefix: str = "") -> None:
+    for f in dataclasses.fields(cls):
+        kind = _bool if isinstance(f.default, bool) else type(f.default)
+        parser.add_argument(f"--{prefix}{f.name.replace('_', '-')}", dest=f"{prefix.replace('-', '_')}{f.name}",
+                            type=kind, default=None, help=f"default {f.default}")
+
+
+def _values(cls, args, prefix: str = "") -> dict:
+    return {f.name: getattr(args, f"{prefix}{f.name}") for f in dataclasses.fields(cls)
+            if getattr(args, f"{prefix}{f.name}") is not None}
+
+
+def _add_student_commands(sub) -> None:
+    from cabra_models.student import StudentConfig
+    from cabra_models.train_student import StudentTrainConfig
+
+    p = sub.add_parser("train-student", help="train the CABRA student on the teacher's compound demonstrations",
+                       description="Schedule flags as listed; model flags carry the prefix --model- "
+                                   "(e.g. --model-residual-form accumulate --model-diayn 0).")
+    p.add_argument("--out", type=Path, required=True, help="run folder (checkpoint.pt, best.pt, demonstrations.pt)")
+    p.add_argument("--teacher", type=Path, default=None,
+                   help="teacher training checkpoint to record demonstrations from (default: the shipped teacher)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument("--stop-after", type=int, default=None, help="stop after this many iterations")
+    _add_flags(p, StudentTrainConfig)
+    _add_flags(p, StudentConfig, prefix="model-")
+
+    p = sub.add_parser("eval-student", help="held-out hand L1 per task and natural code pairs of a student")
+    p.add_argument("--checkpoint", type=Path, default=None, help="a training checkpoint (default: shipped)")
+    p.add_argument("--teacher", type=Path, default=None,
+                   help="record held-out demonstrations from this teacher checkpoint (default: the run's stored "
+                        "demonstrations beside --checkpoint, else the shipped teacher)")
+    p.add_argument("--forced", action="store_true", help="also print the forced-code table (8 directions, delay 50)")
+
+    p = sub.add_parser("ship-student", help="export a student training checkpoint to data/student")
+    p.add_argument("checkpoint", type=Path)
+    p.add_argument("--dest", type=Path, default=DATA_DIR / "student")
+
+
+def _print_student(ev: dict) -> None:
+    print(f"{'task':<16} {'hand L1 (m)':>12} {'codes (ext, ret)':>17} {'agreement':>10} {'boundary - mid':>15}")
+    for task, v in ev["tasks"].items():
+        pair = f"({v['code_pair'][0]}, {v['code_pair'][1]})"
+        print(f"{task:<16} {v['hand_l1']:>12.4f} {pair:>17} {v['code_agreement']:>10.2f} {v['boundary_shift']:>15.1f}")
+    print(f"{'mean':<16} {ev['mean']:>12.4f}")
+    print(f"{'worst':<16} {ev['worst']:>12.4f}   distinct extension codes: {ev['distinct_ext_codes']}")
+
+
+def _teacher_from(path):
+    from cabra_models.shipped import load_teacher
+    from cabra_models.train import load_teacher_checkpoint
+
+    return load_teacher_checkpoint(path) if path else load_teacher()
+
+
+def _run_student_command(args) -> int:
+    from cabra_models.student import StudentConfig, evaluate_student, forced_codes
+    from cabra_models.train_student import StudentTrainConfig
+
+    if args.command == "train-student":
+        from cabra_models.train import NonFiniteLoss
+        from cabra_models.train_student import train_student
+
+        resuming = args.resume and (args.out / "checkpoint.pt").exists()
+        teacher = None if resuming else _teacher_from(args.teacher)
+        try:
+            train_student(args.out, teacher, model_config=StudentConfig(**_values(StudentConfig, args, "model_")),
+                          train_config=StudentTrainConfig(**_values(StudentTrainConfig, args)), resume=args.resume,
+                          progress=not args.quiet, stop_after=args.stop_after)
+        except NonFiniteLoss as err:
+            print(f"stopped: {err}", file=sys.stderr)
+            return 3
+        return 0
+    if args.command == "eval-student":
+        from cabra_models.rollout import record_demonstrations
+        from cabra_models.shipped import load_student
+        from cabra_models.tasks import DELAYS, direction_grid
+        from cabra_models.train_student import load_demonstrations, load_student_checkpoint
+
+        student = load_student_checkpoint(args.checkpoint) if args.checkpoint else load_student()
+        stored = args.checkpoint.parent / "demonstrations.pt" if args.checkpoint else None
+        if args.teacher is None and stored is not None and stored.exists():
+            heldout = load_demonstrations(stored)["heldout"]
+        else:
+            heldout = record_demonstrations(_teacher_from(args.teacher), delays=DELAYS,
+                                            directions=direction_grid("test"), seed=1)
+        _print_student(evaluate_student(student, heldout))
+        if args.forced:
+            few = {k: v for k, v in heldout.items() if k[1] == 50}
+            few = {k: type(v)(**{**v.__dict__, **{f: getattr(v, f)[::4] for f in
+                                                 ("obs", "task_inputs", "excitation", "hand", "direction")}})
+                   for k, v in few.items()}
+            table = forced_codes(student, few)
+            for task in table.coords["task"].values:
+                print(f"\nforced codes, {task}: hand L1 (m), rows extension code, columns retraction code")
+                print(table.sel(task=task).to_pandas().round(4).to_string())
+        return 0
+    if args.command == "ship-student":
+        from cabra_models.shipped import ship_student
+
+        print(ship_student(args.checkpoint, args.dest))
         return 0
     return 2
 

@@ -10,6 +10,11 @@
     for our fused rollout and our per-step closed-loop path, and the forward-only rollout time.
     motornet comes with the ``test`` extra (``pip install -e .[test]``).
 
+``python -m cabra_models.bench student``
+    one student training iteration (encoder, closed-loop decoder, losses, backward, Adam step) at
+    the paper's size (H=256, K=10, batch 32, L=300: delay 50), on synthetic demonstrations;
+    ``--no-adapters`` times the decoder without the adapter bank (the LSTM + arm floor).
+
 The cores must be idle: a benchmark timed beside a training run is meaningless.
 """
 from __future__ import annotations
@@ -182,6 +187,34 @@ def _report_plant(res: dict[str, tuple[float, float]], batch: int, steps: int, t
         print(f"  {label:<42} {best * 1e3:9.2f} ms ({median * 1e3:.2f}){ratio}")
 
 
+def bench_student(batch: int = 32, steps: int = 300, threads: int = 2, repeats: int = 5,
+                  adapters: bool = True) -> tuple[float, float]:
+    """Seconds per student training iteration, best and median of ``repeats``."""
+    from cabra_models.student import Student, StudentBatch, StudentConfig
+
+    torch.set_num_threads(threads)
+    gen = torch.Generator().manual_seed(0)
+    with torch.random.fork_rng():
+        torch.manual_seed(0)
+        student = Student(StudentConfig(use_adapters=adapters))
+    B, L = batch, steps
+    data = StudentBatch(obs=torch.rand(B, L, 18, generator=gen), excitation=0.2 * torch.rand(B, L, 6, generator=gen),
+                        task_inputs=torch.rand(B, L, 4, generator=gen), hand=0.1 * torch.rand(B, L + 1, 2, generator=gen),
+                        task_index=torch.arange(B) % 5, midpoint=torch.full((B,), L - 125))
+    opt = torch.optim.Adam(student.parameters(), lr=1e-4)
+    seeds = iter(range(10 ** 6))
+
+    def iteration():
+        enc, dec = student(data, generator=torch.Generator().manual_seed(next(seeds)))
+        loss, _ = student.loss(data, enc, dec)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(student.parameters(), 1.0)
+        opt.step()
+
+    return _best_of(iteration, repeats)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m cabra_models.bench", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -195,6 +228,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--batch", type=int, default=32)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--repeats", type=int, default=5)
+    p = sub.add_parser("student", help="one student training iteration")
+    p.add_argument("--batch", type=int, default=32)
+    p.add_argument("--steps", type=int, default=300)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--no-adapters", action="store_true")
     args = parser.parse_args(argv)
     load = os.getloadavg()[0]
     if load > 0.5:
@@ -202,6 +241,10 @@ def main(argv: list[str] | None = None) -> None:
     if args.what == "plant":
         res = bench_plant(args.batch, args.steps, args.threads, args.repeats)
         _report_plant(res, args.batch, args.steps, args.threads)
+    if args.what == "student":
+        best, median = bench_student(args.batch, args.steps, args.threads, args.repeats, not args.no_adapters)
+        print(f"student iteration: batch {args.batch}, {args.steps} steps, {args.threads} threads, "
+              f"{'no adapters' if args.no_adapters else 'K=10 adapters'}: best {best:.3f} s, median {median:.3f} s")
     elif args.what == "teacher":
         _report_teacher(bench_teacher(args.batch, threads=args.threads, repeats=args.repeats), args.batch,
                         args.threads)

@@ -11,10 +11,11 @@ from pathlib import Path
 from cabra_models.checkpoint import CheckpointError, load_checkpoint, load_shipped, ship_model
 from cabra_models.teacher import Teacher, TeacherConfig
 
-__all__ = ["DATA_DIR", "TEACHER_DIR", "load_teacher", "ship_teacher"]
+__all__ = ["DATA_DIR", "STUDENT_DIR", "TEACHER_DIR", "load_student", "load_teacher", "ship_student", "ship_teacher"]
 
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 TEACHER_DIR = DATA_DIR / "teacher"
+STUDENT_DIR = DATA_DIR / "student"
 
 
 def ship_teacher(checkpoint: str | Path, dest: str | Path = TEACHER_DIR) -> Path:
@@ -51,3 +52,62 @@ def load_teacher(folder: str | Path = TEACHER_DIR) -> Teacher:
     teacher.checkpoint_sha256 = digest
     teacher.shipped_info = info
     return teacher
+
+
+def ship_student(checkpoint: str | Path, dest: str | Path = STUDENT_DIR, *, snapshots: bool = True) -> Path:
+    """Export a student training checkpoint (e.g. ``runs/student/best.pt``) to ``dest``.
+
+    The held-out evaluation (per-task hand L1, natural code pairs) is recomputed on the run's stored
+    held-out demonstrations, so the shipped numbers are those of the shipped weights. With
+    ``snapshots`` the run's weight snapshots are copied to ``dest/snapshots`` and listed (with
+    checksums) in ``snapshots.json``.
+    """
+    import json
+    import shutil
+
+    from cabra_models.checkpoint import atomic_write_bytes, sha256
+    from cabra_models.student import evaluate_student
+    from cabra_models.train_student import load_demonstrations, load_student_checkpoint
+
+    checkpoint = Path(checkpoint)
+    payload = load_checkpoint(checkpoint, kind="student")
+    student = load_student_checkpoint(checkpoint)
+    heldout = load_demonstrations(checkpoint.parent / "demonstrations.pt")["heldout"]
+    ev = evaluate_student(student, heldout)
+    ev["tasks"] = {k: {**v, "code_pair": list(v["code_pair"])} for k, v in ev["tasks"].items()}
+    folder = ship_model(dest, kind="student", config=student.config, model=student, history=payload["history"],
+                        info={"iteration": payload["iteration"], "train_config": payload["train_config"],
+                              "evaluation": ev})
+    snap_dir = checkpoint.parent / "snapshots"
+    if snapshots and snap_dir.is_dir():
+        out = Path(dest) / "snapshots"
+        out.mkdir(exist_ok=True)
+        listing = {}
+        for f in sorted(snap_dir.glob("iter_*.safetensors")):
+            shutil.copy2(f, out / f.name)
+            listing[f.name] = sha256(out / f.name)
+        atomic_write_bytes(Path(dest) / "snapshots.json", json.dumps(listing, indent=2).encode())
+    return folder
+
+
+def load_student(folder: str | Path = STUDENT_DIR):
+    """The shipped student, rebuilt from its stored config; checksums are verified first.
+
+    Example
+    -------
+    >>> student = load_student()                              # doctest: +SKIP
+    >>> student.shipped_info["evaluation"]["mean"]            # doctest: +SKIP
+    0.0094
+    """
+    from cabra_models.student import Student, StudentConfig
+
+    info, weights, digest = load_shipped(folder, kind="student")
+    student = Student(StudentConfig(**info["config"]))
+    try:
+        student.load_state_dict(weights)
+    except RuntimeError as err:
+        raise CheckpointError(f"{folder}: weights do not fit the stored config ({err})") from err
+    student.eval()
+    student.checkpoint_sha256 = digest
+    student.shipped_info = info
+    return student

@@ -595,11 +595,12 @@ def evaluate_student(student: Student, demos: Mapping, *, record: bool = False) 
 
 
 @torch.no_grad()
-def adapter_ranks(student: Student, rollouts: list[dict], *, time_stride: int = 5, n_boot: int = 10,
-                  seed: int = 0, threshold: float = 0.95) -> dict[str, float]:
+def adapter_ranks(student: Student, rollouts: list[dict], *, time_stride: int = 10, max_trials: int = 160,
+                  n_boot: int = 10, seed: int = 0, threshold: float = 0.95) -> dict[str, float]:
     """Effective ranks for the paper's Figure 4B from recorded closed-loop rollouts.
 
-    From the decoder's core states h_t (every ``time_stride``-th step, trials of all tasks): the
+    From the decoder's core states h_t (every ``time_stride``-th step of at most ``max_trials``
+    trials, evenly spaced over all tasks and delays, for the cost of the bootstrap): the
     core manifold's rank; each adapter's perturbation Delta_k(h_t) (averaged over adapters); the
     union of all adapters' perturbations (stacked as samples). Mean and bootstrap standard error
     over trials (``n_boot`` resamples).
@@ -615,6 +616,8 @@ def adapter_ranks(student: Student, rollouts: list[dict], *, time_stride: int = 
     H, K = student.config.n_hidden, student.config.n_codes
     n_t = min(r["core"].shape[1] for r in rollouts)
     h = torch.cat([r["core"][:, :n_t:time_stride] for r in rollouts], 0)  # (N, T', H)
+    if h.shape[0] > max_trials:
+        h = h[torch.linspace(0, h.shape[0] - 1, max_trials).round().long()]
     N, T, _ = h.shape
     flat = h.reshape(N * T, H)
     deltas = torch.stack([torch.tanh(flat @ student.adapter_in[k].T) @ student.adapter_out[k].T

@@ -10,7 +10,7 @@ exactly as the uninterrupted one.
 
 History (``checkpoint.pt["history"]``, shipped as ``history.json``)::
 
-    train: every 50 iterations, the mean of each weighted loss part and the hand L1 (m)
+    train: every ``log_every`` iterations, the mean of each weighted loss part and the hand L1 (m)
     eval:  every ``eval_every``, held-out hand L1 per task, mean, worst, natural code pairs, and
            the effective ranks of Figure 4B (core manifold, per adapter, union; bootstrap mean, se)
 
@@ -57,7 +57,8 @@ class StudentTrainConfig(TrainConfig):
     eval_every: int = 250  # 0: never
     checkpoint_every: int = 50
     snapshot_every: int = 2000  # 0: no weight snapshots
-    rank_time_stride: int = 5  # Figure 4B ranks: every 5th step of the held-out rollouts
+    log_every: int = 50  # training-loss rows in the history
+    rank_time_stride: int = 10  # Figure 4B ranks: every 10th step of (at most 160) held-out rollouts
     demo_repeats: int = 1  # training demonstrations per direction
     demo_noise: bool = False  # teacher noise in the training demonstrations
     demo_seed: int = 0
@@ -213,7 +214,7 @@ def train_student(out_dir: str | Path, teacher=None, model_config: StudentConfig
         for k, v in {**parts, "loss": value, "grad_norm": grad_norm}.items():
             running.setdefault(k, []).append(v)
         done = it + 1
-        if done % 50 == 0 or done == end:
+        if done % cfg.log_every == 0 or done == end:
             row = {k: float(np.mean(v)) for k, v in running.items()}
             history["train"].append({"iteration": done, **row, "lr": cfg.lr_at(it),
                                      "seconds": time.perf_counter() - t0})

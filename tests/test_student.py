@@ -292,3 +292,55 @@ def test_selected_adapter_path_has_the_dense_gradients(batch, form):
         scale = dense[name].abs().max()
         assert scale > 0, name
         assert (fast[name] - dense[name]).abs().max() <= 1e-9 * scale + 1e-15, name  # boundary bias: 0 in exact maths
+
+
+def test_ship_and_load_reproduce_the_shipped_evaluation(tmp_path, demos):
+    import json
+
+    from cabra_models.shipped import load_student, ship_student
+
+    tc = StudentTrainConfig(**{**SCHEDULE, "iterations": 3})
+    train_student(tmp_path / "run", model_config=TINY, train_config=tc, data=_data(demos), progress=False)
+    folder = ship_student(tmp_path / "run" / "checkpoint.pt", tmp_path / "ship")
+    student = load_student(folder)
+    assert student.config == TINY and not student.training
+    shipped = json.loads((folder / "config.json").read_text())["evaluation"]
+    ours = evaluate_student(student, load_demonstrations(tmp_path / "run" / "demonstrations.pt")["heldout"])
+    for task, v in shipped["tasks"].items():
+        assert ours["tasks"][task]["hand_l1"] == pytest.approx(v["hand_l1"], rel=1e-6)
+        assert list(ours["tasks"][task]["code_pair"]) == v["code_pair"]
+    assert json.loads((folder / "snapshots.json").read_text()).keys() == {"iter_000003.safetensors"}
+
+
+def test_cli_flags_reach_the_configs(tmp_path, monkeypatch):
+    import cabra_models.train_student as ts
+    from cabra_models.__main__ import main
+
+    seen = {}
+    monkeypatch.setattr(ts, "train_student", lambda out, teacher, **kw: seen.update(kw, teacher=teacher))
+    monkeypatch.setattr("cabra_models.__main__._teacher_from", lambda path: "teacher")
+    assert main(["-q", "train-student", "--out", str(tmp_path), "--iterations", "7", "--demo-noise", "true",
+                 "--model-residual-form", "accumulate", "--model-use-adapters", "false", "--model-diayn", "0"]) == 0
+    assert seen["train_config"].iterations == 7 and seen["train_config"].demo_noise is True
+    m = seen["model_config"]
+    assert m.residual_form == "accumulate" and m.use_adapters is False and m.diayn == 0.0 and m.n_hidden == 256
+
+
+@pytest.mark.skipif(not (__import__("cabra_models.shipped").shipped.STUDENT_DIR / "manifest.json").exists(),
+                    reason="no shipped student yet")
+def test_shipped_student_reproduces_its_shipped_evaluation():
+    """The final student is trained on the shipped teacher, whose held-out demonstrations are
+    deterministic (noise-free, 32 test directions, every delay)."""
+    import json
+
+    from cabra_models.rollout import record_demonstrations
+    from cabra_models.shipped import STUDENT_DIR, load_student, load_teacher
+    from cabra_models.tasks import DELAYS, direction_grid
+
+    shipped = json.loads((STUDENT_DIR / "config.json").read_text())["evaluation"]
+    heldout = record_demonstrations(load_teacher(), tasks=["FullReach", "Figure8"], delays=DELAYS,
+                                    directions=direction_grid("test"), seed=1)
+    ours = evaluate_student(load_student(), heldout)
+    for task in ("FullReach", "Figure8"):
+        assert ours["tasks"][task]["hand_l1"] == pytest.approx(shipped["tasks"][task]["hand_l1"], rel=1e-5)
+        assert list(ours["tasks"][task]["code_pair"]) == shipped["tasks"][task]["code_pair"]
