@@ -118,7 +118,7 @@ def _child(backend: str, quick: bool, seed: int, threads: int, out: str) -> None
     xs = make_data(cfg, seed)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     kw = dict(n_delays=cfg["n_delays"], rank=cfg["rank"], score_method=cfg["score_method"],
-              backend=backend, progress=False, seed=seed)
+              backend=backend, progress=True, seed=seed)
     t0 = time.perf_counter()
     D = dsa.compare(xs, **kw)
     elapsed = time.perf_counter() - t0

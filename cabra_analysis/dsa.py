@@ -67,6 +67,7 @@ import scipy.linalg
 import xarray as xr
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy.optimize import linear_sum_assignment
+from threadpoolctl import threadpool_limits
 
 from . import dims
 from ._checks import as_trials, check_finite, check_int, to_numpy
@@ -389,21 +390,24 @@ def _skew(M: np.ndarray) -> np.ndarray:
 def _cayley(W: np.ndarray) -> np.ndarray:
     """Orthogonal ``(I - W/2)^-1 (I + W/2)`` for skew ``W``, by Cholesky (matmul-bound).
 
-    With ``K = W/2``: ``(I - K)^-1 (I + K) = (I + K) (I - K^2)^-1 (I + K)`` (all factors
-    commute) and ``I - K^2 = I + K^T K`` is symmetric positive definite.
+    With ``K = W/2``: ``(I - K)^-1 (I + K) = 2 (I - K)^-1 - I`` and
+    ``(I - K)^-1 = (I + K) (I - K^2)^-1``, where ``I - K^2 = I + K^T K`` is symmetric
+    positive definite.
     """
     n = W.shape[0]
     K = 0.5 * W
-    P = K.copy()
-    P[np.diag_indices(n)] += 1.0
     M = -(K @ K)
     M[np.diag_indices(n)] += 1.0
     chol, info = scipy.linalg.lapack.dpotrf(M, lower=1, clean=1)
     if info != 0:  # pragma: no cover - I + K^T K is always positive definite
-        return np.linalg.solve(np.eye(n) - K, P)
-    linv, info = scipy.linalg.lapack.dtrtri(chol, lower=1)
+        return np.linalg.solve(np.eye(n) - K, np.eye(n) + K)
+    linv, _ = scipy.linalg.lapack.dtrtri(chol, lower=1)
     linv = np.tril(linv)
-    return (P @ linv.T) @ (linv @ P)
+    P = K
+    P[np.diag_indices(n)] += 1.0  # K is no longer needed: reuse it as I + K
+    R = 2.0 * (P @ (linv.T @ linv))
+    R[np.diag_indices(n)] -= 1.0
+    return R
 
 
 def _best_signs(Ws: np.ndarray) -> np.ndarray:
@@ -577,15 +581,14 @@ def _lbfgs_orthogonal(
 
 def _procrustes(
     A: np.ndarray, B: np.ndarray, n_restarts: int | None = None, seed: int | None = 0,
-    max_iter: int = 600,
+    max_iter: int = 600, probe_iter: int = 40,
 ) -> float:
     """``min_C ||A - C B C^T||_F`` over O(n) for unit-Frobenius ``A``, ``B``.
 
     Closed-form starts in both determinant components (plus ``n_restarts`` random ones)
-    are refined by L-BFGS with successive halving: all starts get a short run, the better
-    half continues with twice the budget, and so on, always keeping the best start of
-    each determinant component; the best survivor (and the other component's, if within
-    25% in loss) then runs up to ``max_iter`` more iterations.
+    get ``probe_iter`` L-BFGS iterations each; the best of each determinant component
+    (the worse one only if within 25% in loss) then runs up to ``max_iter`` more.
+    Operators of size <= 40 are cheap: there every start runs up to ``max_iter``.
     """
     n = A.shape[0]
     # rotate so that the symmetric part of B is diagonal (for the preconditioner)
@@ -603,25 +606,21 @@ def _procrustes(
     dets = [float(np.sign(np.linalg.det(C))) for C in starts]
     pool = [(1.0 - float(np.sum((C.T @ A @ C) * Bp)), d, C.T @ A @ C) for C, d in zip(starts, dets)]
     if n <= 40:  # small: every start to convergence
-        finals = [_lbfgs_orthogonal(At, Bp, np.eye(n), max_iter, precond=precond)[:2] for _, _, At in pool]
+        finals = [_lbfgs_orthogonal(At, Bp, np.eye(n), max_iter, precond=precond)[:2]
+                  for _, _, At in pool]
         return min(float(np.linalg.norm(At - Bp)) for At, _ in finals)
-    budget = 20
-    while len(pool) > 2:
-        pool = [(phi, d, At) for At, phi, d in (
-            (*_lbfgs_orthogonal(At, Bp, np.eye(n), budget, precond=precond)[:2], d) for _, d, At in pool
-        )]
-        pool.sort(key=lambda item: item[0])
-        keep = []
-        for sign in (1.0, -1.0):  # always keep the best of each determinant component
-            keep += [item for item in pool if item[1] == sign][:1]
-        rest = [item for item in pool if all(item is not k for k in keep)]
-        pool = keep + rest[: max(len(keep), len(pool) // 2) - len(keep)]
-        budget *= 2
+    # probe every start briefly; polish the best of each determinant component (the
+    # other component only if it is close)
+    pool = [(phi, d, At) for At, phi, d in (
+        (*_lbfgs_orthogonal(At, Bp, np.eye(n), probe_iter, precond=precond)[:2], d) for _, d, At in pool
+    )]
     pool.sort(key=lambda item: item[0])
-    # polish the best; the other determinant component only if it is close
+    survivors = []
+    for sign in (1.0, -1.0):
+        survivors += [item for item in pool if item[1] == sign][:1]
     finals = [
         _lbfgs_orthogonal(At, Bp, np.eye(n), max_iter, precond=precond)[0]
-        for phi, _, At in pool if phi <= 1.25 * pool[0][0] + 1e-12
+        for phi, _, At in survivors if phi <= 1.25 * pool[0][0] + 1e-12
     ]
     return min(float(np.linalg.norm(At - Bp)) for At in finals)
 
@@ -648,7 +647,7 @@ def _as_operator(A: Any, name: str) -> np.ndarray:
 
 def operator_distance(
     A: Any, B: Any, score_method: str = "euclidean", *, n_restarts: int | None = None,
-    seed: int | None = 0,
+    seed: int | None = 0, max_iter: int = 600,
 ) -> float:
     """DSA score between two operators (``HavokOperator`` or square matrices).
 
@@ -663,6 +662,9 @@ def operator_distance(
         ``None``: 4 for operators of size <= 32, else 0.
     seed : int or None, default 0
         Seed for the random starts.
+    max_iter : int, default 600
+        L-BFGS iterations of the final polish (after 40 iterations from each of the 8
+        closed-form starts). More iterations can only lower the distance.
 
     Returns
     -------
@@ -691,7 +693,11 @@ def operator_distance(
     na, nb = np.linalg.norm(A), np.linalg.norm(B)
     if na == 0 or nb == 0:
         raise ValueError("operators must be non-zero to be scaled to unit Frobenius norm")
-    d = _procrustes(A / na, B / nb, n_restarts=n_restarts, seed=seed)
+    # r x r products are too small to gain from BLAS threads, and threads that wait on
+    # each other slow thousands of them down badly when the cores are shared
+    with threadpool_limits(limits=1, user_api="blas"):
+        d = _procrustes(A / na, B / nb, n_restarts=n_restarts, seed=seed,
+                        max_iter=check_int(max_iter, "max_iter", minimum=0))
     if score_method == "angular":
         return float(np.arccos(np.clip(1.0 - 0.5 * d * d, -1.0, 1.0)))
     return d
@@ -768,6 +774,7 @@ def compare(
     time_dim: str = dims.TIME,
     feature_dim: str = dims.UNIT,
     n_restarts: int | None = None,
+    max_iter: int = 600,
     seed: int | None = 0,
     progress: bool = True,
     dsa_metric_options: Mapping[str, Any] | None = None,
@@ -799,6 +806,8 @@ def compare(
         Dim names for DataArray input.
     n_restarts : int or None, default None
         Extra random starts of our Procrustes solver (see :func:`operator_distance`).
+    max_iter : int, default 600
+        Final L-BFGS iterations of our Procrustes solver (see :func:`operator_distance`).
     seed : int or None, default 0
         Seeds the random starts (and dsa-metric's torch RNG).
     progress : bool, default True
@@ -874,13 +883,13 @@ def compare(
         values = np.zeros((len(ox), len(oy)))
         pairs = [(i, j) for i in range(len(ox)) for j in range(len(oy)) if ys is not None or j > i]
         for i, j in tqdm(pairs, desc="DSA: comparing", disable=not progress, leave=False):
-            values[i, j] = operator_distance(ox[i], oy[j], score_method,
-                                             n_restarts=n_restarts, seed=seed)
+            values[i, j] = operator_distance(ox[i], oy[j], score_method, n_restarts=n_restarts,
+                                             seed=seed, max_iter=max_iter)
             if ys is None:
                 values[j, i] = values[i, j]
     attrs = dict(method="dsa", backend=backend, cabra_version=cabra_version(), **params)
     if backend == "cabra":
-        attrs.update(n_restarts=-1 if n_restarts is None else int(n_restarts),
+        attrs.update(n_restarts=-1 if n_restarts is None else int(n_restarts), max_iter=int(max_iter),
                      seed=-1 if seed is None else int(seed))
     else:
         attrs.update(seed=-1 if seed is None else int(seed))

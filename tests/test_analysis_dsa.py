@@ -241,15 +241,21 @@ def test_wasserstein_agrees_with_dsa_metric():
     assert (np.abs(ours - theirs) <= 1e-5 + 1e-4 * np.abs(theirs)).all()
 
 
-@pytest.mark.parametrize("score_method", ["euclidean", "angular"])
-def test_procrustes_never_above_dsa_metric(score_method):
-    """One pair per score (dsa-metric's Adam loop costs seconds per pair)."""
+def test_procrustes_never_above_dsa_metric():
+    """One pair (dsa-metric's Adam loop costs seconds per pair).
+
+    dsa-metric's angular score is ``arccos(<A, C B C^T>)`` at the ``C`` its euclidean
+    run finds (same seed, same optimisation), i.e. ``arccos(1 - d^2 / 2)``; so one run of
+    the package bounds both of our scores.
+    """
     x, y = trials(0), trials(2)
-    kw = dict(n_delays=5, rank=12, score_method=score_method, progress=False)
-    ours = float(dsa.compare(x, y, **kw))
-    theirs = float(dsa.compare(x, y, backend="dsa-metric", seed=0, **kw))
+    kw = dict(n_delays=5, rank=12, progress=False)
+    ours = float(dsa.compare(x, y, score_method="euclidean", **kw))
+    theirs = float(dsa.compare(x, y, backend="dsa-metric", seed=0, score_method="euclidean", **kw))
     assert ours <= theirs + 1e-4
     assert abs(ours - theirs) < 2e-2  # same problem: the same neighbourhood
+    ours_angular = float(dsa.compare(x, y, score_method="angular", **kw))
+    assert ours_angular <= np.arccos(1 - theirs ** 2 / 2) + 1e-4
 
 
 @pytest.mark.parametrize("seed", SEEDS)
