@@ -223,8 +223,8 @@ class _StepMM(torch.autograd.Function):
 
 
 def _padded_groups(codes: torch.Tensor, n_codes: int) -> tuple[torch.Tensor, torch.Tensor, int]:
-    """Rows grouped by code (B,) in a padded (n_codes, n_max) layout: the row feeding each slot
-    (padding slots repeat row 0 and are never read back) and each row's slot."""
+    """Entries grouped by code (R,) in a padded (n_codes, n_max) layout: the entry feeding each slot
+    (padding slots repeat entry 0 and are never read back) and each entry's slot."""
     counts = torch.bincount(codes, minlength=n_codes)  # (P,)
     n_max = int(counts.max())
     order = torch.argsort(codes, stable=True)
@@ -239,10 +239,11 @@ def _padded_groups(codes: torch.Tensor, n_codes: int) -> tuple[torch.Tensor, tor
 
 def _grouped_delta(h: torch.Tensor, feed: torch.Tensor, slot: torch.Tensor, n_max: int,
                    W_in: "_Deferred", W_out: "_Deferred") -> torch.Tensor:
-    """Delta_{k_b}(h_b) for each row b by two batched matmuls over the codes: (B, H) -> (B, H)."""
+    """Delta_{k_r}(h_{r mod B}) for each of the R entries r of the code list ``_padded_groups`` was
+    built from, by two batched matmuls over the codes: (B, H) -> (R, H)."""
     H = h.shape[1]
-    x = h.index_select(0, feed).view(-1, n_max, H)  # (P, n_max, H)
-    y = W_out.mm(torch.tanh(W_in.mm(x)))  # (P, n_max, H)
+    x = h.index_select(0, feed % h.shape[0]).view(-1, n_max, H)  # (K, n_max, H)
+    y = W_out.mm(torch.tanh(W_in.mm(x)))  # (K, n_max, H)
     return y.view(-1, H).index_select(0, slot)
 
 
@@ -393,10 +394,9 @@ class Student(nn.Module):
                 mode = "active"  # training: the two selected adapters; the codes' gradient in one batch
                 k_seg = z.detach().argmax(-1)  # (B, M) selected codes
                 w_act = torch.gather(w, 2, k_seg[:, None, :].expand(B, L, 2))  # (B, L, 2) their weights
-                P = cfg.codes_per_segment
-                groups = [_padded_groups(k_seg[:, m] - m * P, P) for m in range(2)]
-                banks = [(_Deferred(self.adapter_in[m * P:(m + 1) * P].transpose(1, 2)),  # (P, H_in, H_out)
-                          _Deferred(self.adapter_out[m * P:(m + 1) * P].transpose(1, 2))) for m in range(2)]
+                # both segments' rows (2B) grouped by code, one batched matmul per layer and step
+                groups = _padded_groups(k_seg.T.reshape(-1), K)
+                bank = (_Deferred(self.adapter_in.transpose(1, 2)), _Deferred(self.adapter_out.transpose(1, 2)))
                 cores_for_grad: list[torch.Tensor] = []
                 inject = _CodeGradient.apply(w, k_seg, self.adapter_in, self.adapter_out, cores_for_grad)  # zeros (B, L, H)
                 extra = zip(w_act.unbind(1), inject.unbind(1))
@@ -422,8 +422,8 @@ class Student(nn.Module):
             if use:
                 if mode == "active":
                     cores_for_grad.append(h.detach())
-                    delta = (wa_t[:, :1] * _grouped_delta(h, *groups[0], *banks[0])
-                             + wa_t[:, 1:] * _grouped_delta(h, *groups[1], *banks[1]) + inj_t)
+                    D = _grouped_delta(h, *groups, *bank).view(2, B, H)  # Delta_{z_0}(h), Delta_{z_1}(h)
+                    delta = wa_t[:, :1] * D[0] + wa_t[:, 1:] * D[1] + inj_t
                 elif mode == "sparse":
                     delta = torch.zeros_like(h)
                     a_t = active[:, t]
