@@ -246,10 +246,13 @@ def main(argv: list[str] | None = None) -> dict:
                  summary["max_ours_above"], summary["max_ours_below"])
         log.info("ours:\n%s\ndsa-metric:\n%s", np.array2string(ours, precision=5),
                  np.array2string(theirs, precision=5))
-    extra = _time_rank_overlap(cfg, args.seed)
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=args.threads, user_api="blas"):
+        extra = _time_rank_overlap(cfg, args.seed)
     summary.update(extra)
-    log.info("effective rank (5 tasks, %d units, n_boot=10): %.2f s; subspace overlap (m=%d): "
-             "%.2f s", cfg["hidden_units"], extra["rank_seconds"], cfg["m_overlap"],
+    log.info("effective rank (%d tasks, %d units, n_boot=10): %.2f s; subspace overlap (m=%d): "
+             "%.2f s", cfg["n_tasks"], cfg["hidden_units"], extra["rank_seconds"], cfg["m_overlap"],
              extra["overlap_seconds"])
     try:
         log.info("load average at end: %s", " ".join(f"{v:.2f}" for v in os.getloadavg()))

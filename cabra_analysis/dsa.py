@@ -24,13 +24,18 @@ problem over the whole orthogonal group:
    between the eigenvalue sets of the *unnormalised* operators, as points in the
    plane with uniform weights, the smaller set zero-padded, no square root.
 
-How it is computed: ``H^T H`` comes from the lagged covariances of the data with a
-Toeplitz recursion (never forming ``H``), its top ``rank`` eigenvectors give ``U``,
-and ``V = H U S^-1`` is accumulated block by block. The Procrustes problem is solved
-by a Riemannian L-BFGS on O(r) in float64 (left-trivialised, Cayley retraction)
-started from closed-form alignments (eigenvectors of ``A + A^T``, ``A^T A``,
-``A A^T`` and the identity, with signs chosen greedily) in both determinant
-components. For ``A = P B P^T`` the start is already exact.
+How it is computed: ``H^T H`` comes from lagged covariances (by FFT) and a Toeplitz
+recursion over delay blocks, never forming ``H``; its top ``rank`` eigenvectors
+(LAPACK ``evr``, float64) give ``U``, and ``V = H U S^-1`` is a correlation in time,
+also by FFT. (The Gram matrix squares the condition number; if the kept singular
+values span more than 1e5, a thin SVD of ``H`` is used instead.) The Procrustes problem
+is solved by a preconditioned Riemannian L-BFGS on O(r) in float64 (left
+trivialisation, Cayley retraction through a Cholesky factor), from eight closed-form
+starts: eigenvectors of ``A + A^T``, ``A^T A``, ``A A^T`` and the identity, with signs
+chosen greedily, each in both determinant components. For ``A = P B P^T`` (any
+``det P``) a start is already exact. All starts get a short run, the best of each
+determinant component is polished; small operators (r <= 40) run every start, plus
+four seeded random ones, to convergence. The r x r products run on one BLAS thread.
 
 What the paper's numbers may carry: the paper computed DSA with dsa-metric, which
 optimises ``C`` with Adam through a Cayley map from a random start (1500 steps,

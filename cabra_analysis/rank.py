@@ -72,13 +72,7 @@ def effective_rank_np(X: np.ndarray, threshold: float = 0.95, center: bool = Tru
     # squared singular values = eigenvalues of the smaller Gram matrix (BLAS-3, fast)
     Xt = np.swapaxes(X, -1, -2)
     gram = Xt @ X if X.shape[-2] >= X.shape[-1] else X @ Xt
-    s2 = np.clip(np.linalg.eigvalsh(gram)[..., ::-1], 0.0, None)  # (..., min(samples, features))
-    total = s2.sum(axis=-1, keepdims=True)
-    if np.any(total == 0):
-        raise ValueError("X: has zero variance (constant data): effective rank is undefined")
-    frac = np.cumsum(s2, axis=-1) / total
-    # a relative 1e-12 guards exact-threshold ties against rounding
-    return (np.sum(frac < threshold - 1e-12, axis=-1) + 1).astype(int)
+    return _rank_from_eigs(np.linalg.eigvalsh(gram)[..., ::-1], threshold)
 
 
 def bootstrap_effective_rank_np(
@@ -114,15 +108,43 @@ def bootstrap_effective_rank_np(
     X = to_numpy(X, "X")
     if X.ndim < 3:
         raise ValueError(f"X: expected shape (..., trials, time, features), got shape {X.shape}")
-    n_trials = X.shape[-3]
+    n_trials, n_time, n_feat = X.shape[-3:]
+    threshold = _check_threshold(threshold)
+    check_finite(X, "X")
     rng = np.random.default_rng(seed)
-    out = np.empty(X.shape[:-3] + (n_boot,), dtype=int)
-    for b in range(n_boot):
-        idx = rng.integers(0, n_trials, size=n_trials)
-        sample = np.take(X, idx, axis=-3)
-        pooled = sample.reshape(sample.shape[:-3] + (-1, sample.shape[-1]))
-        out[..., b] = effective_rank_np(pooled, threshold, center)
+    draws = [rng.integers(0, n_trials, size=n_trials) for _ in range(n_boot)]
+    lead = X.shape[:-3]
+    out = np.empty(lead + (n_boot,), dtype=int)
+    if n_time * n_trials < n_feat:  # fewer samples than features: resample the data itself
+        for b, idx in enumerate(draws):
+            sample = np.take(X, idx, axis=-3)
+            pooled = sample.reshape(lead + (-1, n_feat))
+            out[..., b] = effective_rank_np(pooled, threshold, center)
+        return out
+    # per-trial Gram matrices and sums: a resample is a weighted sum of them
+    flat = X.reshape((-1, n_trials, n_time, n_feat))
+    out_flat = out.reshape((-1, n_boot))
+    for i, trials in enumerate(flat):
+        grams = np.einsum("ktf,ktg->kfg", trials, trials, optimize=True)  # (trials, F, F)
+        sums = trials.sum(axis=1)  # (trials, F)
+        for b, idx in enumerate(draws):
+            w = np.bincount(idx, minlength=n_trials).astype(float)
+            gram = np.tensordot(w, grams, axes=1)
+            if center:
+                mean = (w @ sums) / (n_trials * n_time)
+                gram = gram - (n_trials * n_time) * np.outer(mean, mean)
+            out_flat[i, b] = _rank_from_eigs(np.linalg.eigvalsh(0.5 * (gram + gram.T))[::-1], threshold)
     return out
+
+
+def _rank_from_eigs(s2: np.ndarray, threshold: float) -> np.ndarray:
+    s2 = np.clip(s2, 0.0, None)
+    total = s2.sum(axis=-1, keepdims=True)
+    if np.any(total == 0):
+        raise ValueError("X: has zero variance (constant data): effective rank is undefined")
+    frac = np.cumsum(s2, axis=-1) / total
+    # a relative 1e-12 guards exact-threshold ties against rounding
+    return (np.sum(frac < threshold - 1e-12, axis=-1) + 1).astype(int)
 
 
 def effective_rank(

@@ -63,6 +63,17 @@ def test_single_trial_dim_named_trial():
     np.testing.assert_array_equal(er["rank"], rank.effective_rank_np(X.reshape(2, 60, 5)))
 
 
+@pytest.mark.parametrize("center", [True, False])
+def test_bootstrap_gram_path_equals_resampling_the_data(center):
+    X = np.random.default_rng(5).standard_normal((2, 9, 12, 6)) @ np.diag([3, 2, 1, 0.3, 0.2, 0.1])
+    fast = rank.bootstrap_effective_rank_np(X, n_boot=8, seed=3, center=center, threshold=0.9)
+    rng = np.random.default_rng(3)
+    for b in range(8):
+        idx = rng.integers(0, 9, size=9)
+        pooled = X[:, idx].reshape(2, -1, 6)
+        np.testing.assert_array_equal(fast[:, b], rank.effective_rank_np(pooled, 0.9, center))
+
+
 def test_bootstrap_resamples_trials():
     # trial k lives on axis k only: resampling trials changes the rank
     X = np.zeros((6, 10, 6))
