@@ -275,6 +275,17 @@ def _minmax_grad(x, lo, hi):
 
 
 @_jit
+def _muscle_torques(S, qt0, qt1, P):
+    """Joint torques -R(q)^T F from the stored muscle forces S[10:16]."""
+    T0 = 0.0
+    T1 = 0.0
+    for i in range(6):
+        T0 -= S[10 + i] * (qt0 * P[_A2S + i] * 2.0 + P[_A1S + i])
+        T1 -= S[10 + i] * (qt1 * P[_A2E + i] * 2.0 + P[_A1E + i])
+    return T0, T1
+
+
+@_jit
 def _joint_acceleration(q1, dq0, dq1, T0, T1, P):
     """ddq = M(q)^-1 (T - C(q, dq)) of the two-link arm; also returns M entries for the reverse pass."""
     c2, s2 = math.cos(q1), math.sin(q1)
@@ -313,11 +324,7 @@ def _step_one(S, u, out, P):
     # 3. joint acceleration from the stored force
     q0, q1, dq0, dq1 = S[0], S[1], S[2], S[3]
     qt0, qt1 = q0 - P[_A3_0], q1 - P[_A3_1]
-    T0 = 0.0
-    T1 = 0.0
-    for i in range(6):
-        T0 -= S[10 + i] * (qt0 * P[_A2S + i] * 2.0 + P[_A1S + i])
-        T1 -= S[10 + i] * (qt1 * P[_A2E + i] * 2.0 + P[_A1E + i])
+    T0, T1 = _muscle_torques(S, qt0, qt1, P)
     ddq0, ddq1, _, _, _, _, _, _ = _joint_acceleration(q1, dq0, dq1, T0, T1, P)
     # 4. explicit Euler and joint limits
     nv0, nv1 = dq0 + dt * ddq0, dq1 + dt * ddq1
@@ -353,11 +360,7 @@ def _step_one_backward(S, u, g, gS, gu, P):
     # --- recompute the skeleton forward
     q0, q1, dq0, dq1 = S[0], S[1], S[2], S[3]
     qt0, qt1 = q0 - P[_A3_0], q1 - P[_A3_1]
-    T0 = 0.0
-    T1 = 0.0
-    for i in range(6):
-        T0 -= S[10 + i] * (qt0 * P[_A2S + i] * 2.0 + P[_A1S + i])
-        T1 -= S[10 + i] * (qt1 * P[_A2E + i] * 2.0 + P[_A1E + i])
+    T0, T1 = _muscle_torques(S, qt0, qt1, P)
     ddq0, ddq1, M00, M01, M11, den, c2, s2 = _joint_acceleration(q1, dq0, dq1, T0, T1, P)
     nv0r, nv1r = dq0 + dt * ddq0, dq1 + dt * ddq1
     np0r, np1r = q0 + dt * dq0, q1 + dt * dq1
