@@ -330,10 +330,12 @@ def make_batch(task: str | TaskSpec, batch_size: int | None = None, *, movement_
 
 
 def sample_training_batch(seed: int | np.random.Generator | None, batch_size: int = 32,
-                          split: str = "train", dtype: torch.dtype = torch.float32) -> TrialBatch:
+                          split: str = "train", dtype: torch.dtype = torch.float32,
+                          task_weights: Sequence[float] | None = None) -> TrialBatch:
     """One batch of the teacher's training mix.
 
-    A uniformly drawn task, delay from ``DELAYS`` and T from the task's ``split`` durations, and
+    A uniformly drawn task (or drawn with probabilities ``task_weights``, one per task of
+    ``TASKS``), delay from ``DELAYS`` and T from the task's ``split`` durations, and
     ``batch_size`` directions drawn with replacement from the ``split`` grid. Pass one
     ``np.random.Generator`` across calls for a stream of batches.
 
@@ -345,7 +347,14 @@ def sample_training_batch(seed: int | np.random.Generator | None, batch_size: in
     (32, True)
     """
     rng = np.random.default_rng(seed)
-    spec = TASKS[rng.integers(len(TASKS))]
+    if task_weights is None:
+        spec = TASKS[rng.integers(len(TASKS))]
+    else:
+        w = np.asarray(task_weights, dtype=np.float64)
+        if w.shape != (len(TASKS),) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+            raise ValueError(f"task_weights must be {len(TASKS)} non-negative finite numbers with a positive "
+                             f"sum, got {task_weights!r}")
+        spec = TASKS[rng.choice(len(TASKS), p=w / w.sum())]
     durations = spec.movement_steps(split)
     return make_batch(spec, batch_size, movement_steps=durations[rng.integers(len(durations))],
                       delay_steps=DELAYS[rng.integers(len(DELAYS))], split=split, seed=rng,

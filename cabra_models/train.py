@@ -45,6 +45,9 @@ class TrainConfig:
     seed: int = 0
     threads: int = 1
     eval_every: int = 1000  # 0: never evaluate
+    #: 0 samples tasks uniformly; c in (0, 1] mixes in sampling in proportion to each task's last
+    #: held-out hand L1: p_k = (1 - c) / 10 + c * L1_k / sum(L1)
+    curriculum: float = 0.0
     checkpoint_every: int = 100
 
     def lr_at(self, it: int) -> float:
@@ -74,6 +77,14 @@ def evaluate_teacher(teacher: Teacher, tasks=TASK_NAMES, seed: int = 1234) -> di
             moving.append(err[:, batch.go_step + 1:].mean().item())  # samples after step go_step
         results[task] = {"whole": float(np.mean(whole)), "movement_hold": float(np.mean(moving))}
     return results
+
+
+def _task_weights(cfg: TrainConfig, history: dict[str, Any]) -> list[float] | None:
+    """Task sampling weights of the curriculum, from the last held-out evaluation (None: uniform)."""
+    if cfg.curriculum <= 0 or not history["eval"]:
+        return None
+    err = np.array([history["eval"][-1]["tasks"][t]["whole"] for t in TASK_NAMES])
+    return list((1 - cfg.curriculum) / len(err) + cfg.curriculum * err / err.sum())
 
 
 def _summary(ev: dict[str, dict[str, float]]) -> dict[str, float]:
@@ -136,7 +147,7 @@ def train_teacher(out_dir: str | Path, model_config: TeacherConfig | None = None
     running, t0 = [], time.perf_counter()
     for it in bar:
         seed = _iteration_seed(cfg.seed, it)
-        batch = sample_training_batch(seed, batch_size=cfg.batch_size)
+        batch = sample_training_batch(seed, batch_size=cfg.batch_size, task_weights=_task_weights(cfg, history))
         for group in optimizer.param_groups:
             group["lr"] = cfg.lr_at(it)
         try:

@@ -265,3 +265,14 @@ def test_bad_input_names_expected_and_got(call, error, words):
         call()
     for word in words:
         assert word in str(info.value)
+
+
+def test_task_weights_steer_the_training_mix_and_are_checked():
+    from cabra_models.tasks import TASKS, sample_training_batch
+
+    w = [0.0] * len(TASKS)
+    w[8] = 1.0
+    rng = np.random.default_rng(0)
+    assert {sample_training_batch(rng, 2, task_weights=w).task for _ in range(5)} == {TASKS[8].name}
+    with pytest.raises(ValueError, match="non-negative"):
+        sample_training_batch(0, 2, task_weights=[1.0] * 3)
