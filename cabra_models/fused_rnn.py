@@ -1,11 +1,13 @@
-"""A leaky softplus RNN and the arm in closed loop, fused into one compiled rollout with its BPTT.
+"""A leaky softplus RNN and the arm in closed loop, as one autograd node with a hand-written BPTT.
 
-The teacher's training is a 385-step loop of a 256-unit RNN step and an arm step. In eager
-torch each step is ~15 dispatches forward and as many backward, and the Python overhead, not the
-arithmetic, sets the pace. Here the whole trial runs inside one numba function (matmuls through
-BLAS, the arm through the same compiled kernels as :mod:`cabra_models.arm`), and a hand-written
-backward pass through time does the same in reverse. ``Teacher.rollout(fused=False)`` is the
-plain-torch reference it is tested against (``tests/test_teacher.py``).
+The teacher's training is a 385-step loop of a 256-unit RNN step and an arm step. Through
+autograd, each step records ~15 graph nodes and replays them backward, and the dispatch overhead
+rivals the arithmetic. Here the whole trial is one :class:`torch.autograd.Function`: the forward
+loop runs vectorised torch kernels without a graph (MKL matmuls, elementwise) and the arm's
+compiled numba kernels of :mod:`cabra_models.arm`; the backward pass through time is written out
+by hand, and the weight gradients are a few large matmuls over all steps at once.
+``Teacher.rollout(fused=False)`` is the plain-torch reference it is tested against
+(``tests/test_teacher.py``); ``python -m cabra_models.bench teacher`` times both.
 
 Per step t = 0..L-1 (time-major inside, batch-major outside)::
 
@@ -20,30 +22,12 @@ noise, already multiplied by alpha), so autograd computes its part of the gradie
 """
 from __future__ import annotations
 
-import math
-
-import numba
 import numpy as np
 import torch
 
-from cabra_models.arm import OBS_SLICE, STATE_SIZE, _step_one, _step_one_backward
+from cabra_models.arm import OBS_SLICE, STATE_SIZE, _step_batch, _step_batch_backward
 
 __all__ = ["fused_closed_loop"]
-
-@numba.njit(cache=True, nogil=True)
-def _plant_backward_rows(S_in, E_t, g_state, g_prev, g_e, P):
-    """Arm step backward for every row: g_state (B, 42) in; g_prev (B, 42), g_e (B, 6) out."""
-    for b in range(S_in.shape[0]):
-        _step_one_backward(S_in[b], E_t[b], g_state[b], g_prev[b], g_e[b], P)
-
-
-@numba.njit(cache=True, nogil=True)
-def _plant_rows(S_in, E_t, S_out, P):
-    bad = 0
-    for b in range(S_in.shape[0]):
-        bad += _step_one(S_in[b], E_t[b], S_out[b], P)
-    return bad
-
 
 class _FusedClosedLoop(torch.autograd.Function):
     """Forward and backward are explicit loops over time without an autograd graph: each step is a
@@ -77,7 +61,7 @@ class _FusedClosedLoop(torch.autograd.Function):
             Hs[t].copy_(torch.nn.functional.softplus(xt))
             x, h = xt, Hs[t]
             torch.sigmoid(torch.addmm(bo, h, WoutT), out=E[t])
-            bad += _plant_rows(state.numpy(), E[t].numpy(), S_np[t], params)
+            bad += _step_batch(state.numpy(), E[t].numpy(), S_np[t], params)
             state = S[t]
         if bad:
             raise ValueError(f"the network produced {bad} non-finite muscle excitation(s)")
@@ -109,7 +93,7 @@ class _FusedClosedLoop(torch.autograd.Function):
         s0 = state0.detach().numpy()
         for t in range(L - 1, -1, -1):
             g_state += G_S[t]
-            _plant_backward_rows(S_np[t - 1] if t > 0 else s0, E_np[t], g_state.numpy(), g_prev.numpy(),
+            _step_batch_backward(S_np[t - 1] if t > 0 else s0, E_np[t], g_state.numpy(), g_prev.numpy(),
                                  g_e_arm.numpy(), P)
             e = E[t]
             gz = GZ[t]
