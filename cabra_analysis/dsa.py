@@ -2,8 +2,8 @@
 
 DSA (Ostrow et al. 2023) compares two dynamical systems through linear operators
 fitted to delay-embedded data. This module computes exactly what dsa-metric 2.0.2
-computes (see ``REFERENCE.md`` section 5), in float64, and solves its Procrustes
-problem over the whole orthogonal group:
+computes (read from its source, checked against it in the tests), in float64, and
+solves its Procrustes problem over the whole orthogonal group:
 
 1. optional PCA reduction of each system to ``n_components`` dims (centred per
    system over trials and time, as sklearn's PCA does);

@@ -27,8 +27,8 @@ motornet, proprioception comes from the muscle state, which is computed from the
 geometry, so it lags the fingertip by one step; the observation buffer delay of Lazzari et al.'s
 environment is motornet's default of one step, which adds no further lag.
 
-Step order (motornet's explicit Euler, one substep; REFERENCE facts in the project docs)
-----------------------------------------------------------------------------------------
+Step order (motornet 0.3.0's explicit Euler, one substep, as read from its source)
+-----------------------------------------------------------------------------------
 1. activation: ``a' = clip(a + dt (u - a) / tau(u, a), 0, 1)`` with ``u, a`` clipped to [0, 1];
 2. force ``F' = f(a', l, v)`` from the *previous* geometry (Hill curves of MujocoHillMuscle);
 3. joint acceleration from the stored force ``F``: ``ddq = M(q)^-1 (-R(q)^T F - C(q, dq))``;

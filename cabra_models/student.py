@@ -20,7 +20,7 @@ gradients flow through time but not into the recurrence)::
     h~_t = h~_{t-1} + D_t      (residual_form="accumulate", the paper's equation)
     u_t  = sigmoid(W_r h~_t + b_r);  arm.step(u_t)
 
-Deviation from CompILE (``REFERENCE.md`` section 3), deliberate: one encoder pass and soft-mask
+Deviation from CompILE (Kipf et al. 2019, tkipf/compile), deliberate: one encoder pass and soft-mask
 pooled segment encodings (the paper's "segment-pooled" readouts) instead of CompILE's re-encoding
 of each segment with a masked LSTM and its readout one step before the boundary. The task head
 reads the extension segment's pooled encoding (``task_segment=0``: "at the end of the first
