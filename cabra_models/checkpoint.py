@@ -21,8 +21,8 @@ from typing import Any
 import torch
 from safetensors.torch import load_file, save_file
 
-__all__ = ["CheckpointError", "atomic_write_bytes", "load_checkpoint", "load_shipped", "save_checkpoint",
-           "ship_model", "sha256"]
+__all__ = ["CheckpointError", "atomic_write_bytes", "load_checkpoint", "load_shipped", "load_weights",
+           "save_checkpoint", "ship_model", "sha256"]
 
 FORMAT_VERSION = 1
 
@@ -89,6 +89,15 @@ def load_checkpoint(path: str | Path, kind: str) -> dict[str, Any]:
     if payload.get("kind") != kind:
         raise CheckpointError(f"{path} holds a {payload.get('kind')!r} checkpoint, expected {kind!r}")
     return payload
+
+
+def load_weights(model: torch.nn.Module, weights: dict[str, torch.Tensor], source: str | Path) -> torch.nn.Module:
+    """Load ``weights`` into ``model`` (rebuilt from its stored config); a mismatch raises CheckpointError."""
+    try:
+        model.load_state_dict(weights)
+    except RuntimeError as err:
+        raise CheckpointError(f"{source}: weights do not fit the stored config ({err})") from err
+    return model
 
 
 def ship_model(folder: str | Path, *, kind: str, config: Any, model: torch.nn.Module,

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cabra_models.checkpoint import CheckpointError, load_checkpoint, load_shipped, ship_model
+from cabra_models.checkpoint import load_checkpoint, load_shipped, load_weights, ship_model
 from cabra_models.teacher import Teacher, TeacherConfig
 
 __all__ = ["DATA_DIR", "STUDENT_DIR", "TEACHER_DIR", "load_student", "load_teacher", "ship_student", "ship_teacher"]
@@ -44,11 +44,7 @@ def load_teacher(folder: str | Path = TEACHER_DIR) -> Teacher:
     256
     """
     info, weights, digest = load_shipped(folder, kind="teacher")
-    teacher = Teacher(TeacherConfig(**info["config"]))
-    try:
-        teacher.load_state_dict(weights)
-    except RuntimeError as err:
-        raise CheckpointError(f"{folder}: weights do not fit the stored config ({err})") from err
+    teacher = load_weights(Teacher(TeacherConfig(**info["config"])), weights, folder)
     teacher.checkpoint_sha256 = digest
     teacher.shipped_info = info
     return teacher
@@ -102,11 +98,7 @@ def load_student(folder: str | Path = STUDENT_DIR):
     from cabra_models.student import Student, StudentConfig
 
     info, weights, digest = load_shipped(folder, kind="student")
-    student = Student(StudentConfig(**info["config"]))
-    try:
-        student.load_state_dict(weights)
-    except RuntimeError as err:
-        raise CheckpointError(f"{folder}: weights do not fit the stored config ({err})") from err
+    student = load_weights(Student(StudentConfig(**info["config"])), weights, folder)
     student.eval()
     student.checkpoint_sha256 = digest
     student.shipped_info = info

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from cabra_models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from cabra_models.checkpoint import load_checkpoint, load_weights, save_checkpoint
 from cabra_models.tasks import TASK_NAMES, eval_batches, sample_training_batch
 from cabra_models.teacher import Teacher, TeacherConfig, hand_l1
 
@@ -188,9 +188,4 @@ def train_teacher(out_dir: str | Path, model_config: TeacherConfig | None = None
 def load_teacher_checkpoint(path: str | Path) -> Teacher:
     """Rebuild a teacher from a training checkpoint."""
     payload = load_checkpoint(path, kind="teacher")
-    teacher = Teacher(TeacherConfig(**payload["config"]))
-    try:
-        teacher.load_state_dict(payload["model"])
-    except RuntimeError as err:
-        raise CheckpointError(f"{path}: weights do not fit the stored config ({err})") from err
-    return teacher
+    return load_weights(Teacher(TeacherConfig(**payload["config"])), payload["model"], path)

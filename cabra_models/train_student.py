@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from cabra_models.checkpoint import CheckpointError, atomic_write_bytes, load_checkpoint, save_checkpoint
+from cabra_models.checkpoint import CheckpointError, atomic_write_bytes, load_checkpoint, load_weights, save_checkpoint
 from cabra_models.rollout import Demonstrations, record_demonstrations
 from cabra_models.student import (Student, StudentBatch, StudentConfig, _by_delay, adapter_ranks,
                                   batch_from_demonstrations, evaluate_student)
@@ -250,10 +250,6 @@ def load_student_checkpoint(path: str | Path) -> Student:
     >>> student = load_student_checkpoint("runs/student/best.pt")     # doctest: +SKIP
     """
     payload = load_checkpoint(path, kind=KIND)
-    student = Student(StudentConfig(**payload["config"]))
-    try:
-        student.load_state_dict(payload["model"])
-    except RuntimeError as err:
-        raise CheckpointError(f"{path}: weights do not fit the stored config ({err})") from err
+    student = load_weights(Student(StudentConfig(**payload["config"])), payload["model"], path)
     student.eval()
     return student
