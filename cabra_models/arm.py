@@ -275,6 +275,18 @@ def _minmax_grad(x, lo, hi):
 
 
 @_jit
+def _joint_limits(v, q, lo, hi, vb):
+    """motornet's limits for one joint after the Euler update: velocity clipped to +-vb and zeroed
+    where it pushes past a bound (judged on the unclipped position), then the position clipped.
+    Returns (v', q', dv'/dv, dq'/dq)."""
+    gv = _minmax_grad(v, -vb, vb)
+    v = min(max(v, -vb), vb)
+    if (v < 0.0 and q <= lo) or (v > 0.0 and q >= hi):
+        v, gv = 0.0, 0.0
+    return v, min(max(q, lo), hi), gv, _minmax_grad(q, lo, hi)
+
+
+@_jit
 def _muscle_torques(S, qt0, qt1, P):
     """Joint torques -R(q)^T F from the stored muscle forces S[10:16]."""
     T0 = 0.0
@@ -327,17 +339,8 @@ def _step_one(S, u, out, P):
     T0, T1 = _muscle_torques(S, qt0, qt1, P)
     ddq0, ddq1, _, _, _, _, _, _ = _joint_acceleration(q1, dq0, dq1, T0, T1, P)
     # 4. explicit Euler and joint limits
-    nv0, nv1 = dq0 + dt * ddq0, dq1 + dt * ddq1
-    np0, np1 = q0 + dt * dq0, q1 + dt * dq1
-    vb = P[_VB]
-    nv0 = min(max(nv0, -vb), vb)
-    nv1 = min(max(nv1, -vb), vb)
-    if (nv0 < 0.0 and np0 <= P[_LB0]) or (nv0 > 0.0 and np0 >= P[_UB0]):
-        nv0 = 0.0
-    if (nv1 < 0.0 and np1 <= P[_LB1]) or (nv1 > 0.0 and np1 >= P[_UB1]):
-        nv1 = 0.0
-    np0 = min(max(np0, P[_LB0]), P[_UB0])
-    np1 = min(max(np1, P[_LB1]), P[_UB1])
+    nv0, np0, _, _ = _joint_limits(dq0 + dt * ddq0, q0 + dt * dq0, P[_LB0], P[_UB0], P[_VB])
+    nv1, np1, _, _ = _joint_limits(dq1 + dt * ddq1, q1 + dt * dq1, P[_LB1], P[_UB1], P[_VB])
     out[0], out[1], out[2], out[3] = np0, np1, nv0, nv1
     # 5. geometry and fingertip at the new joint state
     qt0, qt1 = np0 - P[_A3_0], np1 - P[_A3_1]
@@ -362,21 +365,8 @@ def _step_one_backward(S, u, g, gS, gu, P):
     qt0, qt1 = q0 - P[_A3_0], q1 - P[_A3_1]
     T0, T1 = _muscle_torques(S, qt0, qt1, P)
     ddq0, ddq1, M00, M01, M11, den, c2, s2 = _joint_acceleration(q1, dq0, dq1, T0, T1, P)
-    nv0r, nv1r = dq0 + dt * ddq0, dq1 + dt * ddq1
-    np0r, np1r = q0 + dt * dq0, q1 + dt * dq1
-    vb = P[_VB]
-    gv0f = _minmax_grad(nv0r, -vb, vb)
-    gv1f = _minmax_grad(nv1r, -vb, vb)
-    nv0 = min(max(nv0r, -vb), vb)
-    nv1 = min(max(nv1r, -vb), vb)
-    if (nv0 < 0.0 and np0r <= P[_LB0]) or (nv0 > 0.0 and np0r >= P[_UB0]):
-        nv0, gv0f = 0.0, 0.0
-    if (nv1 < 0.0 and np1r <= P[_LB1]) or (nv1 > 0.0 and np1r >= P[_UB1]):
-        nv1, gv1f = 0.0, 0.0
-    gp0f = _minmax_grad(np0r, P[_LB0], P[_UB0])
-    gp1f = _minmax_grad(np1r, P[_LB1], P[_UB1])
-    np0 = min(max(np0r, P[_LB0]), P[_UB0])
-    np1 = min(max(np1r, P[_LB1]), P[_UB1])
+    nv0, np0, gv0f, gp0f = _joint_limits(dq0 + dt * ddq0, q0 + dt * dq0, P[_LB0], P[_UB0], P[_VB])
+    nv1, np1, gv1f, gp1f = _joint_limits(dq1 + dt * ddq1, q1 + dt * dq1, P[_LB1], P[_UB1], P[_VB])
     # --- 5. geometry and fingertip at the new state
     gq0n, gq1n, gv0n, gv1n = g[0], g[1], g[2], g[3]
     s1, c1 = math.sin(np0), math.cos(np0)
