@@ -188,8 +188,9 @@ def _report_plant(res: dict[str, tuple[float, float]], batch: int, steps: int, t
 
 
 def bench_student(batch: int = 32, steps: int = 300, threads: int = 2, repeats: int = 5,
-                  adapters: bool = True) -> tuple[float, float]:
-    """Seconds per student training iteration, best and median of ``repeats``."""
+                  adapters: bool = True) -> dict[str, tuple[float, float]]:
+    """Seconds per student training iteration (best, median of ``repeats``) with the fused decoder
+    and with the same selected-adapter step through autograd, and the fused iteration's parts."""
     from cabra_models.student import Student, StudentBatch, StudentConfig
 
     torch.set_num_threads(threads)
@@ -200,19 +201,31 @@ def bench_student(batch: int = 32, steps: int = 300, threads: int = 2, repeats: 
     B, L = batch, steps
     data = StudentBatch(obs=torch.rand(B, L, 18, generator=gen), excitation=0.2 * torch.rand(B, L, 6, generator=gen),
                         task_inputs=torch.rand(B, L, 4, generator=gen), hand=0.1 * torch.rand(B, L + 1, 2, generator=gen),
-                        task_index=torch.arange(B) % 5, midpoint=torch.full((B,), L - 125))
+                        task_index=torch.arange(B) % 5, midpoint=torch.full((B,), max(L - 125, L // 2)))
     opt = torch.optim.Adam(student.parameters(), lr=1e-4)
     seeds = iter(range(10 ** 6))
+    parts: dict[str, list[float]] = {}
 
-    def iteration():
-        enc, dec = student(data, generator=torch.Generator().manual_seed(next(seeds)))
+    def iteration(impl: str):
+        t = [time.perf_counter()]
+        enc = student.encode(data.obs, data.excitation, generator=torch.Generator().manual_seed(next(seeds)))
+        t.append(time.perf_counter())
+        dec = student.decode(data.task_inputs, enc.z, enc.sigma, _impl=impl)
+        t.append(time.perf_counter())
         loss, _ = student.loss(data, enc, dec)
         opt.zero_grad(set_to_none=True)
         loss.backward()
+        t.append(time.perf_counter())
         torch.nn.utils.clip_grad_norm_(student.parameters(), 1.0)
         opt.step()
+        t.append(time.perf_counter())
+        if impl == "fused":
+            for name, a, b in zip(("encoder forward", "decoder forward", "losses + backward", "optimizer"), t, t[1:]):
+                parts.setdefault(name, []).append(b - a)
 
-    return _best_of(iteration, repeats)
+    out = {impl: _best_of(lambda: iteration(impl), repeats) for impl in ("fused", "autograd")}
+    out["parts"] = {k: statistics.median(v) for k, v in parts.items()}
+    return out
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -242,9 +255,13 @@ def main(argv: list[str] | None = None) -> None:
         res = bench_plant(args.batch, args.steps, args.threads, args.repeats)
         _report_plant(res, args.batch, args.steps, args.threads)
     if args.what == "student":
-        best, median = bench_student(args.batch, args.steps, args.threads, args.repeats, not args.no_adapters)
+        res = bench_student(args.batch, args.steps, args.threads, args.repeats, not args.no_adapters)
         print(f"student iteration: batch {args.batch}, {args.steps} steps, {args.threads} threads, "
-              f"{'no adapters' if args.no_adapters else 'K=10 adapters'}: best {best:.3f} s, median {median:.3f} s")
+              f"{'no adapters' if args.no_adapters else 'K=10 adapters'}")
+        for impl in ("fused", "autograd"):
+            print(f"  {impl:9s} decoder: best {res[impl][0]:.3f} s, median {res[impl][1]:.3f} s")
+        print(f"  fused / autograd: {res['autograd'][0] / res['fused'][0]:.2f}x faster (best of {args.repeats})")
+        print("  fused iteration, median parts: " + ", ".join(f"{k} {v:.3f} s" for k, v in res["parts"].items()))
     elif args.what == "teacher":
         _report_teacher(bench_teacher(args.batch, threads=args.threads, repeats=args.repeats), args.batch,
                         args.threads)

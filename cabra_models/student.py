@@ -52,6 +52,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from cabra_models.arm import STATE_LAYOUT, Arm
+from cabra_models.fused_student import fused_decoder
 from cabra_models.segmentation import (boundary_sample, kl_boundary, kl_codes_uniform, phase_mask,
                                        phase_mask_logits, poisson_log_prior, segment_mask,
                                        straight_through_gumbel)
@@ -345,18 +346,23 @@ class Student(nn.Module):
 
     # ------------------------------------------------------------------ decoder
     def decode(self, task_inputs: torch.Tensor, z: torch.Tensor, sigma: torch.Tensor, *,
-               record_core: bool = False, _dense: bool = False) -> DecoderRollout:
+               record_core: bool = False, _impl: str = "fused", _code_grad_tol: float = 1e-7) -> DecoderRollout:
         """Closed-loop rollout under codes ``z`` (B, M, K) and segment mask ``sigma`` (B, L).
 
         The decoder reads ``task_inputs`` (B, L, 4) and its own arm's feedback, never the rule or
         the teacher's commands. With ``config.detach_recurrence`` the LSTM weights enter as
         constants: gradients flow through time, into the decoder MLP, adapters and readout only.
 
-        With one-hot (straight-through) codes only the two selected adapters run at each step; the
-        codes' straight-through gradient, which needs every adapter's output, is formed once from
-        all steps after the loop (:class:`_CodeGradient`). ``_dense=True`` runs every adapter at
-        every step instead (the reference the tests compare against).
+        With one-hot (straight-through) codes only the selected adapters run at each step, and the
+        whole rollout is one autograd node with a hand-written reverse pass
+        (:func:`cabra_models.fused_student.fused_decoder`); the codes' straight-through gradient,
+        which needs every adapter's output, is formed once from all steps after the loop.
+        ``_impl="autograd"`` runs the same selected-adapter step through autograd
+        (:class:`_CodeGradient`), ``_impl="dense"`` every adapter at every step (the references
+        the tests compare against); soft codes always take the dense path.
         """
+        if _impl not in ("fused", "autograd", "dense"):
+            raise ValueError(f"_impl must be 'fused', 'autograd' or 'dense', got {_impl!r}")
         cfg, arm = self.config, self.arm
         H, K = cfg.n_hidden, cfg.n_codes
         if task_inputs.ndim != 3 or task_inputs.shape[-1] != N_TASK_OBS:
@@ -379,18 +385,21 @@ class Student(nn.Module):
         W_fb = _Deferred(W1[:, N_TASK_OBS:].T)  # (14, H)
         A_T = _Deferred(A_T)
         pre = torch.addmm(b1, task_inputs.reshape(B * L, N_TASK_OBS), W1[:, :N_TASK_OBS].T).view(B, L, H)
-        W_r_T, b_r = _Deferred(self.readout.weight.T), self.readout.bias  # (H, 6), (6,)
         # adapter mixing weights of every step, (B, L, K)
         w = (1 - sigma)[..., None] * z[:, None, 0] + sigma[..., None] * z[:, None, 1]
         use = cfg.use_adapters
+        zd = z.detach()  # straight-through codes are one-hot up to rounding (1 - s + s)
+        one_hot = bool((zd - F.one_hot(zd.argmax(-1), K).to(zd.dtype)).abs().max() <= 1e-6)
+        if _impl == "fused" and (not use or (one_hot and (cfg.phase_split or K == 1))):
+            return self._decode_fused(task_inputs, w, zd.argmax(-1), sigma, W_ih, W_hh, b_ih, b_hh,
+                                      record_core, _code_grad_tol)
+        W_r_T, b_r = _Deferred(self.readout.weight.T), self.readout.bias  # (H, 6), (6,)
         mode = None
         if use:
-            zd = z.detach()  # straight-through codes are one-hot up to rounding (1 - s + s)
-            one_hot = bool((zd - F.one_hot(zd.argmax(-1), K).to(zd.dtype)).abs().max() <= 1e-6)
             if not torch.is_grad_enabled() and bool(((w == 0) | (w == 1)).all() and (w.sum(-1) == 1).all()):
                 mode = "sparse"  # evaluation: one adapter per row and step
                 active = w.argmax(-1)  # (B, L)
-            elif one_hot and cfg.phase_split and not _dense:
+            elif one_hot and cfg.phase_split and _impl != "dense":
                 mode = "active"  # training: the two selected adapters; the codes' gradient in one batch
                 k_seg = z.detach().argmax(-1)  # (B, M) selected codes
                 w_act = torch.gather(w, 2, k_seg[:, None, :].expand(B, L, 2))  # (B, L, 2) their weights
@@ -450,6 +459,30 @@ class Student(nn.Module):
             activation=torch.cat([s0[:, None, STATE_LAYOUT["a"]], S[..., STATE_LAYOUT["a"]]], 1),
             excitation=torch.stack(exc, 1), hidden=torch.stack(hts, 1),
             core=torch.stack(cores, 1) if record_core else None)
+
+    def _decode_fused(self, task_inputs, w, codes, sigma, W_ih, W_hh, b_ih, b_hh, record_core, tol):
+        """The decoder through :func:`~cabra_models.fused_student.fused_decoder` (one-hot codes)."""
+        cfg, arm = self.config, self.arm
+        B, L, _ = task_inputs.shape
+        W1, b1 = self.dec_in[0].weight, self.dec_in[0].bias  # (H, 18), (H,)
+        W2, b2 = self.dec_in[2].weight, self.dec_in[2].bias  # (H, H), (H,)
+        pre = torch.addmm(b1, task_inputs.reshape(B * L, N_TASK_OBS), W1[:, :N_TASK_OBS].T).view(B, L, -1)
+        if not cfg.use_adapters:
+            codes, valid, seg = codes[:, :0], self.valid_codes[:0], sigma.new_zeros(B, L, 0)
+        elif cfg.phase_split:
+            valid, seg = self.valid_codes, torch.stack([1 - sigma, sigma], -1).detach()
+        else:  # a single code (K = 1): both segments use it
+            codes, valid, seg = codes[:, :1], self.valid_codes[:1], sigma.new_ones(B, L, 1)
+        state0 = arm.reset(batch_size=B, dtype=W_hh.dtype)
+        S, hidden, exc, core = fused_decoder(
+            pre, W1[:, N_TASK_OBS:].T, (W_ih @ W2).T, W_ih @ b2 + b_ih + b_hh, W_hh.T, self.readout.weight,
+            self.readout.bias, w if cfg.use_adapters else None, self.adapter_in, self.adapter_out, codes, seg,
+            valid, state0, arm._packed, accumulate=cfg.residual_form == "accumulate", record_core=record_core,
+            code_grad_tol=tol)
+        return DecoderRollout(
+            hand=torch.cat([state0[:, None, STATE_LAYOUT["hand"]], S[..., STATE_LAYOUT["hand"]]], 1),
+            activation=torch.cat([state0[:, None, STATE_LAYOUT["a"]], S[..., STATE_LAYOUT["a"]]], 1),
+            excitation=exc, hidden=hidden, core=core if record_core else None)
 
     def forward(self, batch: StudentBatch, *, generator: torch.Generator | None = None,
                 hard: bool | None = None) -> tuple[Encoding, DecoderRollout]:

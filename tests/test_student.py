@@ -271,27 +271,71 @@ def test_adapter_ranks_are_bounded(demos):
     assert 1 <= r["adapter_mean"] <= 16 and 1 <= r["core_mean"] <= 16 and r["union_mean"] >= r["adapter_mean"]
 
 
+def _decoder_grads(student, batch, impl, **kw):
+    enc = student.encode(batch.obs.double(), batch.excitation.double(), generator=torch.Generator().manual_seed(3))
+    assert enc.sigma.requires_grad and enc.z.requires_grad
+    dec = student.decode(batch.task_inputs.double(), enc.z, enc.sigma, _impl=impl, **kw)
+    loss = ((dec.hand - batch.hand.double()).abs().mean() + dec.excitation.square().mean()
+            + dec.hidden.abs().mean() + dec.activation.square().mean())
+    student.zero_grad(set_to_none=True)
+    loss.backward()
+    return dec, {n: p.grad.clone() for n, p in student.named_parameters() if p.grad is not None}
+
+
+@pytest.mark.parametrize("impl", ["fused", "autograd"])
 @pytest.mark.parametrize("form", ["perturb", "accumulate"])
-def test_selected_adapter_path_has_the_dense_gradients(batch, form):
+@pytest.mark.parametrize("detach", [True, False])
+def test_selected_adapter_paths_have_the_dense_gradients(batch, form, impl, detach):
     """Training runs only the two selected adapters per step and forms the codes' straight-through
-    gradient after the loop; every gradient must equal running all K adapters at every step."""
-    student = _student(StudentConfig(n_hidden=16, n_codes=4, residual_form=form)).double()
-    obs, exc = batch.obs.double(), batch.excitation.double()
-    grads = []
-    for dense in (False, True):
-        enc = student.encode(obs, exc, generator=torch.Generator().manual_seed(3))
-        assert enc.sigma.requires_grad and enc.z.requires_grad
-        dec = student.decode(batch.task_inputs.double(), enc.z, enc.sigma, _dense=dense)
-        loss = (dec.hand - batch.hand.double()).abs().mean() + dec.excitation.square().mean()
-        student.zero_grad(set_to_none=True)
-        loss.backward()
-        grads.append({n: p.grad.clone() for n, p in student.named_parameters() if p.grad is not None})
-    fast, dense = grads
+    gradient after the loop (by hand in the fused reverse pass, or through autograd); every
+    gradient must equal running all K adapters at every step through autograd."""
+    student = _student(StudentConfig(n_hidden=16, n_codes=4, residual_form=form,
+                                     detach_recurrence=detach)).double()
+    dec_fast, fast = _decoder_grads(student, batch, impl, _code_grad_tol=0.0)
+    dec_dense, dense = _decoder_grads(student, batch, "dense")
+    torch.testing.assert_close(dec_fast.hand, dec_dense.hand, rtol=0, atol=1e-12)
+    torch.testing.assert_close(dec_fast.hidden, dec_dense.hidden, rtol=0, atol=1e-12)
     assert fast.keys() == dense.keys() and "code_head.2.weight" in dense and "boundary_head.2.weight" in dense
     for name in dense:
         scale = dense[name].abs().max()
         assert scale > 0, name
         assert (fast[name] - dense[name]).abs().max() <= 1e-9 * scale + 1e-15, name  # boundary bias: 0 in exact maths
+
+
+def test_fused_code_gradient_tolerance_changes_the_gradient_negligibly(batch):
+    """The default skips code-gradient terms whose segment weight is below 1e-7."""
+    student = _student().double()
+    _, exact = _decoder_grads(student, batch, "fused", _code_grad_tol=0.0)
+    _, fast = _decoder_grads(student, batch, "fused")
+    for name in exact:
+        assert (fast[name] - exact[name]).abs().max() <= 1e-6 * exact[name].abs().max() + 1e-15, name
+
+
+@pytest.mark.parametrize("config", [dict(use_adapters=False, detach_recurrence=False),
+                                    dict(n_codes=1, phase_split=False)], ids=["no-adapters", "one-code"])
+def test_fused_decoder_matches_autograd_in_the_ablations(batch, config):
+    student = _student(StudentConfig(n_hidden=16, **{"n_codes": 4, **config})).double()
+    dec_fast, fast = _decoder_grads(student, batch, "fused", _code_grad_tol=0.0)
+    dec_ref, ref = _decoder_grads(student, batch, "dense")
+    torch.testing.assert_close(dec_fast.hand, dec_ref.hand, rtol=0, atol=1e-12)
+    assert fast.keys() == ref.keys()
+    for name in ref:
+        assert (fast[name] - ref[name]).abs().max() <= 1e-9 * ref[name].abs().max() + 1e-15, name
+
+
+def test_fused_evaluation_path_records_the_core(batch):
+    student = _student()
+    B, L = batch.obs.shape[:2]
+    z = torch.zeros(B, 2, 4)
+    z[:, 0, 1], z[:B // 2, 1, 2], z[B // 2:, 1, 3] = 1, 1, 1
+    sigma = (torch.arange(L) >= 17).float().expand(B, L)
+    with torch.no_grad():
+        fused = student.decode(batch.task_inputs, z, sigma, record_core=True)
+        ref = student.decode(batch.task_inputs, z, sigma, record_core=True, _impl="dense")
+    torch.testing.assert_close(fused.core, ref.core, rtol=0, atol=1e-5)
+    torch.testing.assert_close(fused.hand, ref.hand, rtol=0, atol=1e-5)
+    with pytest.raises(ValueError, match="_impl"):
+        student.decode(batch.task_inputs, z, sigma, _impl="fast")
 
 
 def test_ship_and_load_reproduce_the_shipped_evaluation(tmp_path, demos):
