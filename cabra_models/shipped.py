@@ -11,7 +11,8 @@ from pathlib import Path
 from cabra_models.checkpoint import load_checkpoint, load_shipped, load_weights, ship_model
 from cabra_models.teacher import Teacher, TeacherConfig
 
-__all__ = ["DATA_DIR", "STUDENT_DIR", "TEACHER_DIR", "load_student", "load_teacher", "ship_student", "ship_teacher"]
+__all__ = ["DATA_DIR", "STUDENT_DIR", "TEACHER_DIR", "load_student", "load_student_snapshot", "load_teacher",
+           "ship_student", "ship_teacher", "student_snapshots"]
 
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 TEACHER_DIR = DATA_DIR / "teacher"
@@ -55,11 +56,14 @@ def ship_student(checkpoint: str | Path, dest: str | Path = STUDENT_DIR, *, snap
 
     The held-out evaluation (per-task hand L1, natural code pairs) is recomputed on the run's stored
     held-out demonstrations, so the shipped numbers are those of the shipped weights. With
-    ``snapshots`` the run's weight snapshots are copied to ``dest/snapshots`` and listed (with
-    checksums) in ``snapshots.json``.
+    ``snapshots`` the run's weight snapshots are copied to ``dest/snapshots`` in float16 (half the
+    size; the Figure 4 quantities were computed from the float32 weights during training and are in
+    the history) and listed (with checksums) in ``snapshots.json``.
     """
     import json
-    import shutil
+
+    import torch
+    from safetensors.torch import load_file, save_file
 
     from cabra_models.checkpoint import atomic_write_bytes, sha256
     from cabra_models.student import evaluate_student
@@ -80,7 +84,9 @@ def ship_student(checkpoint: str | Path, dest: str | Path = STUDENT_DIR, *, snap
         out.mkdir(exist_ok=True)
         listing = {}
         for f in sorted(snap_dir.glob("iter_*.safetensors")):
-            shutil.copy2(f, out / f.name)
+            tensors = load_file(str(f))
+            save_file({k: v.to(torch.float16) if v.is_floating_point() else v for k, v in tensors.items()},
+                      str(out / f.name), metadata={"dtype": "float16, from the float32 training snapshot"})
             listing[f.name] = sha256(out / f.name)
         atomic_write_bytes(Path(dest) / "snapshots.json", json.dumps(listing, indent=2).encode())
     return folder
@@ -102,4 +108,42 @@ def load_student(folder: str | Path = STUDENT_DIR):
     student.eval()
     student.checkpoint_sha256 = digest
     student.shipped_info = info
+    return student
+
+
+def student_snapshots(folder: str | Path = STUDENT_DIR) -> dict[int, Path]:
+    """The shipped student's weight snapshots over training: iteration -> file."""
+    return {int(f.stem.split("_")[1]): f for f in sorted((Path(folder) / "snapshots").glob("iter_*.safetensors"))}
+
+
+def load_student_snapshot(iteration: int, folder: str | Path = STUDENT_DIR):
+    """The shipped student at a training snapshot (float16 weights cast back to float32), its
+    checksum verified against ``snapshots.json``.
+
+    Example
+    -------
+    >>> sorted(student_snapshots())[:2]                      # doctest: +SKIP
+    [1000, 2000]
+    >>> early = load_student_snapshot(1000)                  # doctest: +SKIP
+    """
+    import json
+
+    import torch
+    from safetensors.torch import load_file
+
+    from cabra_models.checkpoint import CheckpointError, sha256
+    from cabra_models.student import Student, StudentConfig
+
+    folder = Path(folder)
+    snaps = student_snapshots(folder)
+    if iteration not in snaps:
+        raise KeyError(f"no snapshot at iteration {iteration} in {folder}; available: {sorted(snaps)}")
+    path = snaps[iteration]
+    listing = json.loads((folder / "snapshots.json").read_text())
+    if listing.get(path.name) != sha256(path):
+        raise CheckpointError(f"{path}: checksum does not match snapshots.json (corrupted or replaced)")
+    info, _, _ = load_shipped(folder, kind="student")
+    weights = {k: v.to(torch.float32) if v.is_floating_point() else v for k, v in load_file(str(path)).items()}
+    student = load_weights(Student(StudentConfig(**info["config"])), weights, path)
+    student.eval()
     return student

@@ -179,6 +179,9 @@ def train_student(out_dir: str | Path, teacher=None, model_config: StudentConfig
         optimizer = torch.optim.Adam(student.parameters(), lr=train_config.lr)
     cfg = train_config
     torch.set_num_threads(cfg.threads)
+    # saturated gates and sigmoids make float32 gradients subnormal, which the CPU handles tens of
+    # times slower (seen with residual_form="accumulate"); flushing them to zero costs nothing else
+    torch.set_flush_denormal(True)
     sample = _Sampler(data["train"])
     heldout = data["heldout"]
 

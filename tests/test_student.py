@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from cabra_models.arm import Arm
-from cabra_models.checkpoint import load_checkpoint
+from cabra_models.checkpoint import CheckpointError, load_checkpoint
 from cabra_models.rollout import Demonstrations
 from cabra_models.student import (EXT, RET, Student, StudentBatch, StudentConfig, adapter_ranks,
                                   batch_from_demonstrations, evaluate_student, forced_codes)
@@ -354,6 +354,18 @@ def test_ship_and_load_reproduce_the_shipped_evaluation(tmp_path, demos):
         assert ours["tasks"][task]["hand_l1"] == pytest.approx(v["hand_l1"], rel=1e-6)
         assert list(ours["tasks"][task]["code_pair"]) == v["code_pair"]
     assert json.loads((folder / "snapshots.json").read_text()).keys() == {"iter_000003.safetensors"}
+    from cabra_models.shipped import load_student_snapshot, student_snapshots
+
+    assert list(student_snapshots(folder)) == [3]
+    snap = load_student_snapshot(3, folder)  # float16 on disk: equal to the final weights to half precision
+    for name, p in student.state_dict().items():
+        torch.testing.assert_close(snap.state_dict()[name], p, rtol=1e-3, atol=1e-4)
+    with pytest.raises(KeyError, match="available"):
+        load_student_snapshot(5, folder)
+    f = folder / "snapshots" / "iter_000003.safetensors"
+    f.write_bytes(f.read_bytes()[:-8] + b"\0" * 8)
+    with pytest.raises(CheckpointError, match="checksum"):
+        load_student_snapshot(3, folder)
 
 
 def test_cli_flags_reach_the_configs(tmp_path, monkeypatch):
