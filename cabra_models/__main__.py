@@ -182,9 +182,17 @@ def _run_student_command(args) -> int:
 
         resuming = args.resume and (args.out / "checkpoint.pt").exists()
         teacher = None if resuming else _teacher_from(args.teacher)
+        schedule = _values(StudentTrainConfig, args)
+        if resuming:  # flags given with --resume change the stored schedule; the model stays as stored
+            from cabra_models.checkpoint import load_checkpoint
+
+            stored = load_checkpoint(args.out / "checkpoint.pt", kind="student")["train_config"]
+            train_config = StudentTrainConfig(**{**stored, **schedule}) if schedule else None
+        else:
+            train_config = StudentTrainConfig(**schedule)
         try:
             train_student(args.out, teacher, model_config=StudentConfig(**_values(StudentConfig, args, "model_")),
-                          train_config=StudentTrainConfig(**_values(StudentTrainConfig, args)), resume=args.resume,
+                          train_config=train_config, resume=args.resume,
                           progress=not args.quiet, stop_after=args.stop_after)
         except NonFiniteLoss as err:
             print(f"stopped: {err}", file=sys.stderr)

@@ -156,7 +156,13 @@ def train_student(out_dir: str | Path, teacher=None, model_config: StudentConfig
     if resume and ckpt_path.exists():
         payload = load_checkpoint(ckpt_path, kind=KIND)
         model_config = StudentConfig(**payload["config"])
-        train_config = StudentTrainConfig(**payload["train_config"])
+        stored = StudentTrainConfig(**payload["train_config"])
+        if train_config is not None and train_config != stored:
+            changed = {k: v for k, v in dataclasses.asdict(train_config).items() if v != getattr(stored, k)}
+            log.warning("resuming with a changed schedule %s: the run no longer equals an uninterrupted one",
+                        changed)
+            stored = train_config
+        train_config = stored
         student = Student(model_config)
         student.load_state_dict(payload["model"])
         optimizer = torch.optim.Adam(student.parameters(), lr=train_config.lr)

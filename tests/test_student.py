@@ -236,6 +236,17 @@ def test_resume_equals_uninterrupted(tmp_path, demos):
     assert torch.equal(stored["train"]["FullReach", 5].hand, demos["FullReach", 5].hand)
 
 
+def test_resume_with_a_new_schedule_uses_it(tmp_path, demos, caplog):
+    tc = StudentTrainConfig(**SCHEDULE)
+    train_student(tmp_path / "b", model_config=TINY, train_config=tc, data=_data(demos), progress=False, stop_after=3)
+    longer = StudentTrainConfig(**{**SCHEDULE, "iterations": 8})
+    with caplog.at_level("WARNING"):
+        train_student(tmp_path / "b", train_config=longer, resume=True, progress=False)
+    assert "changed schedule" in caplog.text and "'iterations': 8" in caplog.text
+    payload = load_checkpoint(tmp_path / "b" / "checkpoint.pt", kind="student")
+    assert payload["iteration"] == 8 and payload["train_config"]["iterations"] == 8
+
+
 def test_non_finite_loss_stops_training(tmp_path, demos):
     from cabra_models.train import NonFiniteLoss
 
