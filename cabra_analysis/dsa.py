@@ -28,23 +28,38 @@ How it is computed: ``H^T H`` comes from lagged covariances (by FFT) and a Toepl
 recursion over delay blocks, never forming ``H``; its top ``rank`` eigenvectors
 (LAPACK ``evr``, float64) give ``U``, and ``V = H U S^-1`` is a correlation in time,
 also by FFT. (The Gram matrix squares the condition number; if the kept singular
-values span more than 1e5, a thin SVD of ``H`` is used instead.) The Procrustes problem
-is solved by a preconditioned Riemannian L-BFGS on O(r) in float64 (left
-trivialisation, Cayley retraction through a Cholesky factor), from eight closed-form
-starts: eigenvectors of ``A + A^T``, ``A^T A``, ``A A^T`` and the identity, with signs
-chosen greedily, each in both determinant components. For ``A = P B P^T`` (any
-``det P``) a start is already exact. All starts get a short run, the best of each
-determinant component is polished; small operators (r <= 40) run every start, plus
-four seeded random ones, to convergence. The r x r products run on one BLAS thread.
+values span more than 1e5, a thin SVD of ``H`` is used instead.)
+
+The Procrustes problem is solved by a Riemannian L-BFGS on O(r) in float64 (left
+trivialisation ``C -> C cay(Omega)``, Cayley retraction through a Cholesky factor)
+in the real Schur basis of ``B``. HAVOK operators are close to normal with clustered
+eigenvalues (all near the unit circle), so the Hessian is nearly block diagonal over
+pairs of Schur blocks and badly conditioned in any other basis; the preconditioner is
+the exact inverse of the Gauss-Newton Hessian on each such pair (up to 4 x 4), which
+cuts the iterations to a local minimum from ~1500 to ~150-300. Starts: the
+eigenvalue-matching start (eigenvectors of ``B`` onto those of ``A`` after a linear
+assignment of the eigenvalues: exact for normal operators, by Hoffman-Wielandt) and its
+cheapest reflection, and the eigenvectors of ``A + A^T``, ``A^T A``, ``A A^T`` and the
+identity with signs chosen greedily, each in both determinant components. For
+``A = P B P^T`` (any ``det P``) a start is already (nearly) exact. The landscape has
+many local minima, so several runs are kept: operators of size r <= 80 run every
+start to convergence (r <= 40 in both orientations, with four seeded random starts
+for r <= 32); larger ones probe every start briefly and polish the best of each
+determinant component, in both orientations (``||A - C B C^T|| = ||B - C^T A C||``).
+The r x r products run on one BLAS thread; :func:`compare` spreads fits and pairs over
+threads (``n_jobs``).
 
 What the paper's numbers may carry: the paper computed DSA with dsa-metric, which
 optimises ``C`` with Adam through a Cayley map from a random start (1500 steps,
 float32, no seed). The Cayley map reaches no orthogonal matrix with eigenvalue -1,
 so sign flips of singular vectors (which any change of the data's basis produces)
 are out of its reach: for a rollout and a copy with rotated observations it returns
-~0.13 where the true distance is ~1e-5, and on different systems it stops 1e-4 to
-2e-4 above the minimum. Distances from the paper are therefore upper bounds that may
-be inflated, most where the systems are most alike. ``backend="dsa-metric"`` gives
+~0.13 where the true distance is ~1e-5, and on different systems it stops above the
+minimum (1e-4 to 2e-4 at small sizes; 8e-4 to 3e-3 above ours at the paper's rank 150
+on synthetic rollouts). Distances from the paper are therefore upper bounds that may
+be inflated, most where the systems are most alike. Ours is a local search too, with
+more and better starts: at rank 150, runs from different starts end at local minima
+up to ~5e-4 apart, and the lowest found is returned. ``backend="dsa-metric"`` gives
 the package's own numbers through the same call.
 
 Example
@@ -69,6 +84,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import scipy.fft
 import scipy.linalg
+import scipy.sparse
 import xarray as xr
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy.optimize import linear_sum_assignment
@@ -388,16 +404,12 @@ def fit_operator(
 # --------------------------------------------------------------------------------------
 # the Procrustes problem over O(r)
 # --------------------------------------------------------------------------------------
-def _skew(M: np.ndarray) -> np.ndarray:
-    return 0.5 * (M - M.T)
-
-
 def _cayley(W: np.ndarray) -> np.ndarray:
     """Orthogonal ``(I - W/2)^-1 (I + W/2)`` for skew ``W``, by Cholesky (matmul-bound).
 
     With ``K = W/2``: ``(I - K)^-1 (I + K) = 2 (I - K)^-1 - I`` and
     ``(I - K)^-1 = (I + K) (I - K^2)^-1``, where ``I - K^2 = I + K^T K`` is symmetric
-    positive definite.
+    positive definite. (LU with triangular solves is slower at these sizes.)
     """
     n = W.shape[0]
     K = 0.5 * W
@@ -406,8 +418,7 @@ def _cayley(W: np.ndarray) -> np.ndarray:
     chol, info = scipy.linalg.lapack.dpotrf(M, lower=1, clean=1)
     if info != 0:  # pragma: no cover - I + K^T K is always positive definite
         return np.linalg.solve(np.eye(n) - K, np.eye(n) + K)
-    linv, _ = scipy.linalg.lapack.dtrtri(chol, lower=1)
-    linv = np.tril(linv)
+    linv, _ = scipy.linalg.lapack.dtrtri(chol, lower=1)  # upper triangle stays zero
     P = K
     P[np.diag_indices(n)] += 1.0  # K is no longer needed: reuse it as I + K
     R = 2.0 * (P @ (linv.T @ linv))
@@ -468,52 +479,153 @@ def _starts(A: np.ndarray, B: np.ndarray) -> list[np.ndarray]:
     return starts
 
 
-def _objective(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> float:
-    return float(np.sum((C.T @ A @ C) * B))
+def _matching_start(A: np.ndarray, B: np.ndarray) -> np.ndarray | None:
+    """Orthogonal ``C`` mapping eigenvectors of ``B`` onto those of ``A``, eigenvalues matched.
 
-
-def _preconditioner(B: np.ndarray) -> np.ndarray:
-    """Inverse of the Gauss-Newton Hessian diagonal of ``Omega -> ||B Omega - Omega B||^2``.
-
-    Exact when the symmetric part of ``B`` is diagonal (the caller rotates it so):
-    with ``B = S + K``, ``S = diag(mu)``, the (i, j) entry is
-    ``(mu_i - mu_j)^2 + |K_i|^2 + |K_j|^2 - 2 K_ij^2``.
+    For normal ``A`` and ``B``, ``min_U ||A - U B U^*||`` over unitary ``U`` is the optimal
+    matching of their eigenvalues (Hoffman-Wielandt); HAVOK operators are close to
+    normal. The matching is a linear assignment on ``|lambda_i - mu_j|^2``; ``C`` is the
+    orthogonal polar factor of ``Re(V_A[:, match] V_B^*)``. ``None`` if the eigenvectors
+    are not finite.
     """
-    mu = np.diag(B)
-    K = _skew(B)
-    col = np.sum(K * K, axis=0)
-    D = (mu[:, None] - mu[None, :]) ** 2 + col[:, None] + col[None, :] - 2.0 * K * K
-    D += 1e-3 * float(np.mean(D)) + 1e-300
-    return 1.0 / D
+    la, Va = np.linalg.eig(A)
+    lb, Vb = np.linalg.eig(B)
+    if not (np.isfinite(Va).all() and np.isfinite(Vb).all()):  # pragma: no cover
+        return None
+    Va = Va / np.linalg.norm(Va, axis=0)
+    Vb = Vb / np.linalg.norm(Vb, axis=0)
+    rows, cols = linear_sum_assignment(np.abs(la[:, None] - lb[None, :]) ** 2)
+    u, _, vt = np.linalg.svd((Va[:, rows] @ Vb[:, cols].conj().T).real)
+    return u @ vt
+
+
+def _gn_diagonal(T: np.ndarray) -> np.ndarray:
+    """``D[i, j] = ||T W - W T||_F^2`` for ``W = e_i e_j^T - e_j e_i^T``, all ``i != j``.
+
+    Columns and rows of ``T`` enter through their squared norms:
+    ``|T e_i|^2 + |T e_j|^2 + |T^T e_i|^2 + |T^T e_j|^2 - 4 T_ii T_jj + 4 T_ij T_ji``.
+    """
+    col = np.sum(T * T, axis=0)
+    row = np.sum(T * T, axis=1)
+    dg = np.diag(T)
+    return (col[:, None] + col[None, :] + row[:, None] + row[None, :]
+            - 4.0 * dg[:, None] * dg[None, :] + 4.0 * T * T.T)
+
+
+def _kron(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """Kronecker product over the last two axes, broadcast over a leading stack axis."""
+    out = np.einsum("...ab,...cd->...acbd", P, Q)
+    return out.reshape(*out.shape[:-4], P.shape[-2] * Q.shape[-2], P.shape[-1] * Q.shape[-1])
+
+
+class _SchurPreconditioner:
+    """Block-diagonal inverse Gauss-Newton Hessian of ``Omega -> ||T Omega - Omega T||^2``.
+
+    ``T`` is a real Schur form (1x1 and 2x2 diagonal blocks). Near the optimum ``C^T A C``
+    is close to ``T``; HAVOK operators are close to normal with clustered eigenvalues,
+    so the Hessian is nearly block diagonal over pairs of Schur blocks ``(I, J)`` but far
+    from diagonal in any fixed basis: inside a pair of 2x2 rotation blocks its
+    eigenvalues are ``|lambda_I - lambda_J|^2`` and ``|lambda_I - conj(lambda_J)|^2``, which
+    a diagonal preconditioner cannot separate. Each block ``(I, J)`` of ``Omega`` (up to 4
+    entries) gets the exact inverse of ``L1^T L1 + L2^T L2`` with ``L1 = I (x) T_I -
+    T_J^T (x) I`` and ``L2 = I (x) T_I^T - T_J (x) I`` (the maps ``X -> T_I X - X T_J`` and
+    ``X -> T_I^T X - X T_J^T``), its diagonal raised to the exact Gauss-Newton diagonal
+    (couplings through the off-block part of ``T``) plus ``1e-3`` of its mean.
+
+    The skew coordinates are ordered block by block (``rows``, ``cols``: the upper-triangle
+    entry of each coordinate; ``upper``, ``lower``: flat indices of that entry and of its
+    mirror), so the preconditioner is one sparse block-diagonal matrix.
+    """
+
+    def __init__(self, T: np.ndarray, reg: float = 1e-3):
+        n = T.shape[0]
+        sub = np.abs(np.diag(T, -1)) > 0
+        starts, i = [], 0
+        while i < n:
+            size = 2 if i + 1 < n and sub[i] else 1
+            starts.append((i, size))
+            i += size
+        D = _gn_diagonal(T)
+        reg = reg * float(np.mean(D[np.triu_indices(n, 1)])) + 1e-300
+        # group the block pairs by the shapes of their two blocks
+        by_shape: dict[tuple[int, int], list[tuple[int, int]]] = {}
+        for a, (i0, si) in enumerate(starts):
+            for j0, sj in starts[a + 1:]:
+                by_shape.setdefault((si, sj), []).append((i0, j0))
+        rows, cols, self._groups = [], [], []
+        offset = 0
+        inside = [i0 for i0, size in starts if size == 2]  # one coordinate per 2x2 block
+        if inside:
+            r = np.array(inside)
+            rows.append(r); cols.append(r + 1)
+            self._groups.append((offset, len(inside), 1, (1.0 / (D[r, r + 1] + reg))[:, None, None]))
+            offset += len(inside)
+        for (si, sj), pairs in by_shape.items():
+            i0 = np.array([p[0] for p in pairs]); j0 = np.array([p[1] for p in pairs])
+            m = len(pairs)
+            ai, bj = np.meshgrid(np.arange(si), np.arange(sj), indexing="ij")
+            # coordinates of block (I, J) in column-major order of X = Omega[I, J]
+            ri = (i0[:, None] + ai.T.ravel()[None, :])  # (m, si*sj)
+            cj = (j0[:, None] + bj.T.ravel()[None, :])
+            TI = T[i0[:, None, None] + np.arange(si)[None, :, None], i0[:, None, None] + np.arange(si)[None, None, :]]
+            TJ = T[j0[:, None, None] + np.arange(sj)[None, :, None], j0[:, None, None] + np.arange(sj)[None, None, :]]
+            eI, eJ = np.eye(si), np.eye(sj)
+            TIt, TJt = np.swapaxes(TI, 1, 2), np.swapaxes(TJ, 1, 2)
+            L1 = _kron(eJ, TI) - _kron(TJt, eI)  # X -> T_I X - X T_J on vec(X)
+            L2 = _kron(eJ, TIt) - _kron(TJ, eI)  # X -> T_I^T X - X T_J^T
+            H = np.swapaxes(L1, 1, 2) @ L1 + np.swapaxes(L2, 1, 2) @ L2
+            k = si * sj
+            diag = H[:, np.arange(k), np.arange(k)]
+            H[:, np.arange(k), np.arange(k)] += np.maximum(D[ri, cj] - diag, 0.0) + reg
+            rows.append(ri.ravel()); cols.append(cj.ravel())
+            self._groups.append((offset, m, k, np.linalg.inv(H)))
+            offset += m * k
+        self.rows = np.concatenate(rows) if rows else np.zeros(0, int)
+        self.cols = np.concatenate(cols) if cols else np.zeros(0, int)
+        # as one sparse block-diagonal matrix: a single matvec per application
+        ii, jj, vals = [], [], []
+        for off, m, k, Hinv in self._groups:
+            base = off + k * np.arange(m)[:, None, None]
+            ii.append(np.broadcast_to(base + np.arange(k)[None, :, None], Hinv.shape).ravel())
+            jj.append(np.broadcast_to(base + np.arange(k)[None, None, :], Hinv.shape).ravel())
+            vals.append(Hinv.ravel())
+        size = self.rows.size
+        self._matrix = scipy.sparse.csr_matrix(
+            (np.concatenate(vals), (np.concatenate(ii), np.concatenate(jj))), shape=(size, size)
+        ) if size else None
+        self.upper = self.rows * n + self.cols  # flat indices of (row, col) and (col, row)
+        self.lower = self.cols * n + self.rows
+
+    def __call__(self, v: np.ndarray) -> np.ndarray:
+        return self._matrix @ v
 
 
 def _lbfgs_orthogonal(
-    A: np.ndarray, B: np.ndarray, C: np.ndarray, max_iter: int = 1000,
+    At: np.ndarray, B: np.ndarray, pc: _SchurPreconditioner, max_iter: int = 1000,
     memory: int = 10, gtol: float = 1e-10, ftol: float = 1e-13,
-    precond: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float, int]:
-    """Minimise ``phi(C) = ||C^T A C - B||_F^2 / 2`` over orthogonal ``C``, from ``C``.
+    """Minimise ``phi(C) = ||C^T A C - B||_F^2 / 2`` over orthogonal ``C``, from ``At = C^T A C``.
 
     Riemannian L-BFGS in the left trivialisation ``C -> C cay(Omega)``, ``Omega`` skew,
-    coordinates the strict upper triangle of ``Omega``. With ``At = C^T A C`` the
-    Euclidean gradient in those coordinates is ``2 skew(B At^T - At^T B)`` (upper
-    triangle). ``precond`` (strict upper triangle, positive) scales the initial inverse
-    Hessian. Only ``At`` is carried (``C`` is not needed for the distance); returns
+    coordinates its entries above the diagonal (in the order of ``pc.rows, pc.cols``). The
+    Euclidean gradient in those coordinates is ``2 skew(B At^T - At^T B)``. ``pc`` is
+    the initial inverse Hessian, scaled by ``s^T y / y^T pc(y)`` of the newest pair.
+    Only ``At`` is carried (``C`` is not needed for the distance); returns
     ``(At, phi, iterations)``.
     """
-    n = A.shape[0]
-    iu = np.triu_indices(n, 1)
-    At = C.T @ A @ C
+    n = At.shape[0]
+    upper, lower = pc.upper, pc.lower
 
     def state(At_: np.ndarray) -> tuple[float, np.ndarray]:
         diff = At_ - B
         G = B @ At_.T - At_.T @ B
-        return 0.5 * float(np.sum(diff * diff)), (G - G.T)[iu]
+        return 0.5 * float(np.vdot(diff, diff)), np.take(G, upper) - np.take(G, lower)
 
     def skew_from(v: np.ndarray) -> np.ndarray:
-        W = np.zeros((n, n))
-        W[iu] = v
-        return W - W.T
+        W = np.zeros(n * n)
+        W[upper] = v
+        W[lower] = -v
+        return W.reshape(n, n)
 
     phi, g = state(At)
     m = int(memory)
@@ -537,23 +649,18 @@ def _lbfgs_orthogonal(
             q -= alpha[k] * Y[slot]
         if n_hist:
             last = order[0]
-            if precond is not None:
-                yP = Y[last] * precond
-                q *= precond * ((S[last] @ Y[last]) / (yP @ Y[last]))
-            else:
-                q *= (S[last] @ Y[last]) / (Y[last] @ Y[last])
+            q = pc(q) * ((S[last] @ Y[last]) / (pc(Y[last]) @ Y[last]))
         else:
-            if precond is not None:
-                q *= precond
+            q = pc(q)
             q *= min(1.0, 0.5 / float(np.sqrt(q @ q)))
         for k in range(n_hist - 1, -1, -1):
             slot = order[k]
             beta = rho[slot] * (Y[slot] @ q)
             q += (alpha[k] - beta) * S[slot]
         slope = float(g @ q)
-        if slope >= 0:  # lost descent: restart from (preconditioned) steepest descent
+        if slope >= 0:  # lost descent: restart from preconditioned steepest descent
             n_hist = 0
-            q = -g if precond is None else -g * precond
+            q = -pc(g)
             q *= min(1.0, 0.5 / float(np.sqrt(q @ q)))
             slope = float(g @ q)
         step = 1.0
@@ -584,50 +691,87 @@ def _lbfgs_orthogonal(
     return At, phi, it
 
 
+_SMALL = 40  # operators up to this size: every start, both orientations
+_MEDIUM = 80  # up to this size: every start, one orientation
+_LARGE = 120  # up to this size: probe and polish in both orientations, beyond in one
+
+
 def _procrustes(
     A: np.ndarray, B: np.ndarray, n_restarts: int | None = None, seed: int | None = 0,
-    max_iter: int = 600, probe_iter: int = 40,
+    max_iter: int = 150, probe_iter: int = 5,
 ) -> float:
     """``min_C ||A - C B C^T||_F`` over O(n) for unit-Frobenius ``A``, ``B``.
 
-    Closed-form starts in both determinant components (plus ``n_restarts`` random ones)
-    get ``probe_iter`` L-BFGS iterations each; the best of each determinant component
-    (the worse one only if within 25% in loss) then runs up to ``max_iter`` more.
-    Operators of size <= 40 are cheap: there every start runs up to ``max_iter``.
+    Works in the real Schur basis of the second operator with
+    :class:`_SchurPreconditioner`. Starts: the eigenvalue-matching start and its
+    cheapest single reflection (the other determinant component), the eight
+    closed-form starts of :func:`_starts`, and ``n_restarts`` random ones. The landscape
+    has many local minima (on HAVOK operators of size 150 they spread over ~1e-3), and
+    which start ends lowest is hard to tell early; more runs find lower minima, and a
+    run costs ~n^3, so the number of runs shrinks with the size:
+
+    - ``n <= 40``: every start runs up to ``max_iter``, in both orientations
+      (``||A - C B C^T|| = ||B - C^T A C||``), so the result is symmetric in A and B;
+    - ``n <= 80``: every start runs up to ``max_iter``, one orientation;
+    - larger: every start gets ``probe_iter`` iterations and the best of each
+      determinant component (the worse one only if within 25% in loss) runs up to
+      ``max_iter`` more; in both orientations up to ``n = 120``, in one beyond.
     """
     n = A.shape[0]
-    # rotate so that the symmetric part of B is diagonal (for the preconditioner)
-    _, E = np.linalg.eigh(B + B.T)
-    Bp = E.T @ B @ E
-    precond = 0.5 * _preconditioner(Bp)[np.triu_indices(n, 1)]
+    if n == 1:
+        return float(abs(A[0, 0] - B[0, 0]))
+    n_polish = None if n <= _MEDIUM else 1
+    d = _procrustes_oriented(A, B, n_restarts, seed, max_iter, probe_iter, n_polish)
+    if n <= _SMALL or _MEDIUM < n <= _LARGE:
+        d = min(d, _procrustes_oriented(B, A, n_restarts, seed, max_iter, probe_iter, n_polish))
+    return d
+
+
+def _procrustes_oriented(
+    A: np.ndarray, B: np.ndarray, n_restarts: int | None, seed: int | None,
+    max_iter: int, probe_iter: int, n_polish: int | None = None,
+) -> float:
+    """The solver of :func:`_procrustes` in one orientation. ``n_polish``: how many starts
+    of each determinant component are polished after the probe (``None``: every start
+    runs to ``max_iter``, no probe)."""
+    n = A.shape[0]
+    _, Z = scipy.linalg.schur(B, output="real")
+    Bz = Z.T @ B @ Z
+    pc = _SchurPreconditioner(Bz)
     if n_restarts is None:
         n_restarts = 4 if n <= 32 else 0
-    starts = [C @ E for C in _starts(A, B)]
+    starts = []
+    C0 = _matching_start(A, B)
+    if C0 is not None:
+        C0 = C0 @ Z
+        W = (C0.T @ A @ C0) * Bz
+        k = int(np.argmin(W.sum(axis=0) + W.sum(axis=1) - 2.0 * np.diag(W)))
+        C1 = C0.copy()
+        C1[:, k] = -C1[:, k]
+        starts += [C0, C1]
+    starts += [C @ Z for C in _starts(A, B)]
     if n_restarts:
         rng = np.random.default_rng(seed)
         for _ in range(n_restarts):
             q, r = np.linalg.qr(rng.standard_normal((n, n)))
             starts.append(q * np.sign(np.diag(r)))
-    dets = [float(np.sign(np.linalg.det(C))) for C in starts]
-    pool = [(1.0 - float(np.sum((C.T @ A @ C) * Bp)), d, C.T @ A @ C) for C, d in zip(starts, dets)]
-    if n <= 40:  # small: every start to convergence
-        finals = [_lbfgs_orthogonal(At, Bp, np.eye(n), max_iter, precond=precond)[:2]
-                  for _, _, At in pool]
-        return min(float(np.linalg.norm(At - Bp)) for At, _ in finals)
+    pool = [(float(np.sign(np.linalg.det(C))), C.T @ A @ C) for C in starts]
+    if n_polish is None:  # every start to convergence
+        return min(float(np.sqrt(2.0 * _lbfgs_orthogonal(At, Bz, pc, max_iter)[1]))
+                   for _, At in pool)
     # probe every start briefly; polish the best of each determinant component (the
     # other component only if it is close)
-    pool = [(phi, d, At) for At, phi, d in (
-        (*_lbfgs_orthogonal(At, Bp, np.eye(n), probe_iter, precond=precond)[:2], d) for _, d, At in pool
-    )]
+    pool = [(phi, d, At) for d, (At, phi, _) in (
+        (d, _lbfgs_orthogonal(At, Bz, pc, probe_iter)) for d, At in pool)]
     pool.sort(key=lambda item: item[0])
     survivors = []
     for sign in (1.0, -1.0):
-        survivors += [item for item in pool if item[1] == sign][:1]
+        survivors += [item for item in pool if item[1] == sign][:n_polish]
     finals = [
-        _lbfgs_orthogonal(At, Bp, np.eye(n), max_iter, precond=precond)[0]
+        _lbfgs_orthogonal(At, Bz, pc, max_iter)[1]
         for phi, _, At in survivors if phi <= 1.25 * pool[0][0] + 1e-12
     ]
-    return min(float(np.linalg.norm(At - Bp)) for At in finals)
+    return float(np.sqrt(2.0 * min(finals)))
 
 
 def _wasserstein_eigs(ea: np.ndarray, eb: np.ndarray) -> float:
@@ -652,7 +796,7 @@ def _as_operator(A: Any, name: str) -> np.ndarray:
 
 def operator_distance(
     A: Any, B: Any, score_method: str = "euclidean", *, n_restarts: int | None = None,
-    seed: int | None = 0, max_iter: int = 600,
+    seed: int | None = 0, max_iter: int = 150,
 ) -> float:
     """DSA score between two operators (``HavokOperator`` or square matrices).
 
@@ -663,13 +807,15 @@ def operator_distance(
     score_method : {"euclidean", "angular", "wasserstein"}, default "euclidean"
         See the module docstring. "euclidean" is in [0, 2], "angular" in [0, pi].
     n_restarts : int or None, default None
-        Extra random orthogonal starts (seeded by ``seed``) besides the closed-form ones;
-        ``None``: 4 for operators of size <= 32, else 0.
+        Extra random orthogonal starts (seeded by ``seed``) besides the ten closed-form
+        ones; ``None``: 4 for operators of size <= 32, else 0.
     seed : int or None, default 0
         Seed for the random starts.
-    max_iter : int, default 600
-        L-BFGS iterations of the final polish (after 40 iterations from each of the 8
-        closed-form starts). More iterations can only lower the distance.
+    max_iter : int, default 150
+        L-BFGS iterations of each polished run (for operators larger than 80, after 5
+        iterations from each of the 10 closed-form starts; up to 80, every start is
+        polished). A run stops earlier once its loss no longer decreases. More
+        iterations can only lower the distance.
 
     Returns
     -------
@@ -779,9 +925,10 @@ def compare(
     time_dim: str = dims.TIME,
     feature_dim: str = dims.UNIT,
     n_restarts: int | None = None,
-    max_iter: int = 600,
+    max_iter: int = 150,
     seed: int | None = 0,
     progress: bool = True,
+    n_jobs: int | None = None,
     dsa_metric_options: Mapping[str, Any] | None = None,
 ) -> xr.DataArray:
     """DSA between systems: a labelled pairwise matrix, or one number for two systems.
@@ -811,12 +958,17 @@ def compare(
         Dim names for DataArray input.
     n_restarts : int or None, default None
         Extra random starts of our Procrustes solver (see :func:`operator_distance`).
-    max_iter : int, default 600
+    max_iter : int, default 150
         Final L-BFGS iterations of our Procrustes solver (see :func:`operator_distance`).
     seed : int or None, default 0
         Seeds the random starts (and dsa-metric's torch RNG).
     progress : bool, default True
         Show a progress bar over fits and pairs.
+    n_jobs : int or None, default None
+        Threads over which the fits and the pairs are spread (each on one BLAS thread;
+        numpy releases the GIL in its linear algebra). ``None``: as many as BLAS may use
+        now (``OMP_NUM_THREADS`` or ``threadpoolctl`` limits). ``1`` runs in turn, with
+        BLAS threads as they are. The results do not depend on it.
     dsa_metric_options : mapping, optional
         Extra keyword arguments for dsa-metric's ``DSA`` (e.g. ``iters``, ``lr``).
 
@@ -879,19 +1031,26 @@ def compare(
             score_method=score_method, seed=seed, options=dsa_metric_options,
         )
     else:
-        ops = [
-            fit_operator(arr, n_delays, delay_interval, rank, None, lamb)
-            for arr in tqdm(reduced, desc="DSA: fitting operators", disable=not progress, leave=False)
-        ]
+        n_jobs = _n_jobs(n_jobs)
+        ops = _map_threads(
+            lambda arr: fit_operator(arr, n_delays, delay_interval, rank, None, lamb),
+            reduced, n_jobs, tqdm(total=len(reduced), desc="DSA: fitting operators",
+                                  disable=not progress, leave=False),
+        )
         ox = ops[:len(xs)]
         oy = ox if ys is None else ops[len(xs):]
         values = np.zeros((len(ox), len(oy)))
         pairs = [(i, j) for i in range(len(ox)) for j in range(len(oy)) if ys is not None or j > i]
-        for i, j in tqdm(pairs, desc="DSA: comparing", disable=not progress, leave=False):
-            values[i, j] = operator_distance(ox[i], oy[j], score_method, n_restarts=n_restarts,
-                                             seed=seed, max_iter=max_iter)
+        dists = _map_threads(
+            lambda ij: operator_distance(ox[ij[0]], oy[ij[1]], score_method,
+                                         n_restarts=n_restarts, seed=seed, max_iter=max_iter),
+            pairs, n_jobs, tqdm(total=len(pairs), desc="DSA: comparing", disable=not progress,
+                                leave=False),
+        )
+        for (i, j), d in zip(pairs, dists):
+            values[i, j] = d
             if ys is None:
-                values[j, i] = values[i, j]
+                values[j, i] = d
     attrs = dict(method="dsa", backend=backend, cabra_version=cabra_version(), **params)
     if backend == "cabra":
         attrs.update(n_restarts=-1 if n_restarts is None else int(n_restarts), max_iter=int(max_iter),
@@ -908,6 +1067,37 @@ def compare(
         values, dims=(dim, other), coords={dim: x_labels, other: y_labels},
         name=name, attrs=attrs,
     )
+
+
+def _n_jobs(n_jobs: int | None) -> int:
+    if n_jobs is not None:
+        return check_int(n_jobs, "n_jobs")
+    from threadpoolctl import threadpool_info
+
+    blas = [pool["num_threads"] for pool in threadpool_info() if pool.get("user_api") == "blas"]
+    return max(1, min(blas)) if blas else 1
+
+
+def _map_threads(fn, items: Sequence[Any], n_jobs: int, bar) -> list[Any]:
+    """``[fn(x) for x in items]`` on ``n_jobs`` threads, one BLAS thread each; in order."""
+    if n_jobs <= 1 or len(items) <= 1:
+        out = []
+        for x in items:
+            out.append(fn(x))
+            bar.update()
+        bar.close()
+        return out
+    from concurrent.futures import ThreadPoolExecutor, as_completed
+
+    out: list[Any] = [None] * len(items)
+    # one BLAS thread per worker: more would oversubscribe the cores the workers share
+    with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(n_jobs) as pool:
+        futures = {pool.submit(fn, x): k for k, x in enumerate(items)}
+        for fut in as_completed(futures):
+            out[futures[fut]] = fut.result()
+            bar.update()
+    bar.close()
+    return out
 
 
 def _dist_version(dist: str) -> str:

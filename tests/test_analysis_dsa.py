@@ -268,3 +268,90 @@ def test_rotated_observations_are_zero(seed, det):
     assert float(d) <= 1e-4
     ang = dsa.compare(x, x @ Q.T, n_delays=5, rank=12, score_method="angular", progress=False)
     assert float(ang) <= 1e-4
+
+
+# ---------------------------------------------------------------- the solver's pieces
+def block_diagonal_schur(rng, n_pairs, n_real):
+    """A real Schur form with 2x2 rotation-like blocks and 1x1 blocks, nothing else."""
+    blocks = [np.array([[a, b], [-c, a]]) for a, b, c in rng.uniform(0.2, 1.0, (n_pairs, 3))]
+    blocks += [np.array([[x]]) for x in rng.uniform(-1.0, 1.0, n_real)]
+    order = rng.permutation(len(blocks))
+    from scipy.linalg import block_diag
+
+    return block_diag(*[blocks[k] for k in order])
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_schur_preconditioner_inverts_gauss_newton_on_block_diagonal_forms(seed):
+    """For block-diagonal T the Gauss-Newton Hessian of ||T W - W T||^2 is block diagonal
+    over pairs of Schur blocks, and the preconditioner is its exact (regularised) inverse."""
+    T = block_diagonal_schur(np.random.default_rng(seed), n_pairs=3, n_real=3)
+    n = T.shape[0]
+    pc = dsa._SchurPreconditioner(T)
+    k = pc.rows.size
+    assert k == n * (n - 1) // 2 and (pc.rows < pc.cols).all()
+    assert len(set(zip(pc.rows.tolist(), pc.cols.tolist()))) == k  # each entry once
+    J = np.empty((n * n, k))
+    for c, (i, j) in enumerate(zip(pc.rows, pc.cols)):
+        W = np.zeros((n, n))
+        W[i, j], W[j, i] = 1.0, -1.0
+        J[:, c] = (T @ W - W @ T).ravel()
+    H = J.T @ J
+    iu = np.triu_indices(n, 1)
+    reg = 1e-3 * dsa._gn_diagonal(T)[iu].mean()
+    assert np.allclose(np.diag(H), dsa._gn_diagonal(T)[pc.rows, pc.cols])
+    P = np.column_stack([pc(e) for e in np.eye(k)])
+    assert np.allclose(P @ (H + reg * np.eye(k)), np.eye(k), atol=1e-10)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("det", [1, -1])
+def test_large_havok_operator_and_its_similarity_copy_are_zero(seed, det):
+    """Rank 90 (above the sizes that run every start): the probe-and-polish path."""
+    A = dsa.fit_operator(trials(seed), n_delays=20, rank=90).A_v
+    P = random_orthogonal(np.random.default_rng(50 + seed), 90, det)
+    assert dsa.operator_distance(A, P @ A @ P.T) <= 1e-5
+
+
+def test_matching_start_is_exact_for_normal_operators():
+    """Hoffman-Wielandt: for normal B and A = P B P^T the eigenvalue-matching start is exact."""
+    from scipy.linalg import block_diag
+
+    rng = np.random.default_rng(3)
+    blocks = [a * np.eye(2) + b * np.array([[0.0, 1.0], [-1.0, 0.0]])  # a + ib, a - ib
+              for a, b in rng.uniform(0.2, 1.0, (4, 2))] + [np.array([[x]]) for x in (-0.5, 0.3)]
+    n = 10
+    Q = random_orthogonal(rng, n, 1)
+    B = Q @ block_diag(*blocks) @ Q.T
+    assert np.allclose(B @ B.T, B.T @ B)
+    for det in (1, -1):
+        P = random_orthogonal(rng, n, det)
+        A = P @ B @ P.T
+        C = dsa._matching_start(A, B)
+        assert np.allclose(C @ C.T, np.eye(n), atol=1e-10)
+        assert np.linalg.norm(A - C @ B @ C.T) < 1e-8
+
+
+def test_compare_threads_give_the_same_numbers():
+    xs = [trials(s) for s in SEEDS]
+    kw = dict(n_delays=20, rank=90, progress=False)
+    one = dsa.compare(xs, n_jobs=1, **kw)
+    two = dsa.compare(xs, n_jobs=2, **kw)
+    assert np.array_equal(one.values, two.values)
+
+
+def test_large_procrustes_never_above_dsa_metric():
+    """Rank 90: the probe-and-polish path against dsa-metric's Adam on the same pair."""
+    x, y = trials(0), trials(2)
+    kw = dict(n_delays=20, rank=90, progress=False)
+    ours = float(dsa.compare(x, y, **kw))
+    theirs = float(dsa.compare(x, y, backend="dsa-metric", seed=0, **kw))
+    assert ours <= theirs + 1e-4
+
+
+@pytest.mark.parametrize("det", [1, -1])
+def test_very_large_havok_operator_and_its_similarity_copy_are_zero(det):
+    """Rank 130 (one orientation, probe and polish: the path of the paper's rank 150)."""
+    A = dsa.fit_operator(trials(0), n_delays=25, rank=130).A_v
+    P = random_orthogonal(np.random.default_rng(7), 130, det)
+    assert dsa.operator_distance(A, P @ A @ P.T) <= 1e-5
