@@ -35,17 +35,23 @@ trivialisation ``C -> C cay(Omega)``, Cayley retraction through a Cholesky facto
 in the real Schur basis of ``B``. HAVOK operators are close to normal with clustered
 eigenvalues (all near the unit circle), so the Hessian is nearly block diagonal over
 pairs of Schur blocks and badly conditioned in any other basis; the preconditioner is
-the exact inverse of the Gauss-Newton Hessian on each such pair (up to 4 x 4), which
-cuts the iterations to a local minimum from ~1500 to ~150-300. Starts: the
+the exact inverse of the Gauss-Newton Hessian on each such pair (up to 4 x 4). On the
+paper's sizes a run gets in ~300 iterations as low as a diagonally preconditioned one
+in ~1500; on operators far from normal (noise-dominated ranks) it helps little, and
+more ``max_iter`` pays off there. Starts: the
 eigenvalue-matching start (eigenvectors of ``B`` onto those of ``A`` after a linear
-assignment of the eigenvalues: exact for normal operators, by Hoffman-Wielandt) and its
+assignment of the eigenvalues: exact for normal operators, by Hoffman-Wielandt), the
+same with the eigenvectors' phases chosen by phase synchronisation (the leading
+eigenvector of the quadratic form the objective is in those phases), each with its
 cheapest reflection, and the eigenvectors of ``A + A^T``, ``A^T A``, ``A A^T`` and the
 identity with signs chosen greedily, each in both determinant components. For
 ``A = P B P^T`` (any ``det P``) a start is already (nearly) exact. The landscape has
 many local minima, so several runs are kept: operators of size r <= 80 run every
-start to convergence (r <= 40 in both orientations, with four seeded random starts
-for r <= 32); larger ones probe every start briefly and polish the best of each
-determinant component, in both orientations (``||A - C B C^T|| = ||B - C^T A C||``).
+start to convergence (r <= 40 in both orientations, ``||A - C B C^T|| =
+||B - C^T A C||``, with four seeded random starts for r <= 32); larger ones probe every
+start briefly and polish the best of each determinant component (in both orientations
+up to r = 120). No local search guarantees the global minimum; the lowest found is
+returned.
 The r x r products run on one BLAS thread; :func:`compare` spreads fits and pairs over
 threads (``n_jobs``).
 
@@ -59,7 +65,7 @@ minimum (1e-4 to 2e-4 at small sizes; 8e-4 to 3e-3 above ours at the paper's ran
 on synthetic rollouts). Distances from the paper are therefore upper bounds that may
 be inflated, most where the systems are most alike. Ours is a local search too, with
 more and better starts: at rank 150, runs from different starts end at local minima
-up to ~5e-4 apart, and the lowest found is returned. ``backend="dsa-metric"`` gives
+up to ~1e-3 apart, and the lowest found is returned. ``backend="dsa-metric"`` gives
 the package's own numbers through the same call.
 
 Example
@@ -479,24 +485,49 @@ def _starts(A: np.ndarray, B: np.ndarray) -> list[np.ndarray]:
     return starts
 
 
-def _matching_start(A: np.ndarray, B: np.ndarray) -> np.ndarray | None:
+def _matching_starts(A: np.ndarray, B: np.ndarray) -> list[np.ndarray]:
     """Orthogonal ``C`` mapping eigenvectors of ``B`` onto those of ``A``, eigenvalues matched.
 
     For normal ``A`` and ``B``, ``min_U ||A - U B U^*||`` over unitary ``U`` is the optimal
     matching of their eigenvalues (Hoffman-Wielandt); HAVOK operators are close to
-    normal. The matching is a linear assignment on ``|lambda_i - mu_j|^2``; ``C`` is the
-    orthogonal polar factor of ``Re(V_A[:, match] V_B^*)``. ``None`` if the eigenvectors
-    are not finite.
+    normal. The matching is a linear assignment on ``|lambda_i - mu_j|^2`` (``U``, ``W``:
+    matched unit eigenvectors of ``A`` and ``B``). The eigenvectors' phases ``z`` (unit
+    complex numbers) leave the normal parts matched but not the rest:
+    ``<A C, C B>`` with ``C = Re(U diag(z) W^*)`` is the real quadratic form
+    ``Re(z^T M1 z + z^* M2 z) / 2``, ``M1 = (U^T A U) o (W^* B^T conj(W))^T``,
+    ``M2 = (U^* A U) o (W^* B^T W)^T``, maximised over the torus approximately by its
+    leading eigenvector and a projected power iteration (phase synchronisation).
+    Returns the orthogonal polar factors of ``C`` for the synchronised phases and for
+    ``z = 1``; an empty list if the eigenvectors are not finite.
     """
     la, Va = np.linalg.eig(A)
     lb, Vb = np.linalg.eig(B)
     if not (np.isfinite(Va).all() and np.isfinite(Vb).all()):  # pragma: no cover
-        return None
-    Va = Va / np.linalg.norm(Va, axis=0)
-    Vb = Vb / np.linalg.norm(Vb, axis=0)
+        return []
     rows, cols = linear_sum_assignment(np.abs(la[:, None] - lb[None, :]) ** 2)
-    u, _, vt = np.linalg.svd((Va[:, rows] @ Vb[:, cols].conj().T).real)
-    return u @ vt
+    U = Va[:, rows] / np.linalg.norm(Va[:, rows], axis=0)
+    W = Vb[:, cols] / np.linalg.norm(Vb[:, cols], axis=0)
+    n = A.shape[0]
+    M1 = (U.T @ A @ U) * (W.conj().T @ B.T @ W.conj()).T
+    M2 = (U.conj().T @ A @ U) * (W.conj().T @ B.T @ W).T
+    # the form in x = [Re z, Im z]
+    Q = 0.5 * np.block([[M1.real + M2.real, -M1.imag - M2.imag],
+                        [M2.imag - M1.imag, M2.real - M1.real]])
+    Q = 0.5 * (Q + Q.T)
+    evals, evecs = np.linalg.eigh(Q)
+    shift = max(0.0, -float(evals[0]))  # makes the power iteration an ascent
+    x = evecs[:, -1]
+    for _ in range(100):
+        z = x[:n] + 1j * x[n:]
+        z = z / np.maximum(np.abs(z), 1e-300)
+        x = Q @ np.concatenate([z.real, z.imag]) + shift * np.concatenate([z.real, z.imag])
+    z = x[:n] + 1j * x[n:]
+    z = z / np.maximum(np.abs(z), 1e-300)
+    out = []
+    for phases in (z, np.ones(n)):
+        u, _, vt = np.linalg.svd(((U * phases) @ W.conj().T).real)
+        out.append(u @ vt)
+    return out
 
 
 def _gn_diagonal(T: np.ndarray) -> np.ndarray:
@@ -698,14 +729,15 @@ _LARGE = 120  # up to this size: probe and polish in both orientations, beyond i
 
 def _procrustes(
     A: np.ndarray, B: np.ndarray, n_restarts: int | None = None, seed: int | None = 0,
-    max_iter: int = 150, probe_iter: int = 5,
+    max_iter: int = 300, probe_iter: int = 5,
 ) -> float:
     """``min_C ||A - C B C^T||_F`` over O(n) for unit-Frobenius ``A``, ``B``.
 
     Works in the real Schur basis of the second operator with
-    :class:`_SchurPreconditioner`. Starts: the eigenvalue-matching start and its
-    cheapest single reflection (the other determinant component), the eight
-    closed-form starts of :func:`_starts`, and ``n_restarts`` random ones. The landscape
+    :class:`_SchurPreconditioner`. Starts: the two eigenvalue-matching starts of
+    :func:`_matching_starts`, each with its cheapest single reflection (the other
+    determinant component), the eight closed-form starts of :func:`_starts`, and
+    ``n_restarts`` random ones. The landscape
     has many local minima (on HAVOK operators of size 150 they spread over ~1e-3), and
     which start ends lowest is hard to tell early; more runs find lower minima, and a
     run costs ~n^3, so the number of runs shrinks with the size:
@@ -741,13 +773,12 @@ def _procrustes_oriented(
     if n_restarts is None:
         n_restarts = 4 if n <= 32 else 0
     starts = []
-    C0 = _matching_start(A, B)
-    if C0 is not None:
+    for C0 in _matching_starts(A, B):
         C0 = C0 @ Z
         W = (C0.T @ A @ C0) * Bz
         k = int(np.argmin(W.sum(axis=0) + W.sum(axis=1) - 2.0 * np.diag(W)))
         C1 = C0.copy()
-        C1[:, k] = -C1[:, k]
+        C1[:, k] = -C1[:, k]  # the cheapest reflection: the other det component
         starts += [C0, C1]
     starts += [C @ Z for C in _starts(A, B)]
     if n_restarts:
@@ -796,7 +827,7 @@ def _as_operator(A: Any, name: str) -> np.ndarray:
 
 def operator_distance(
     A: Any, B: Any, score_method: str = "euclidean", *, n_restarts: int | None = None,
-    seed: int | None = 0, max_iter: int = 150,
+    seed: int | None = 0, max_iter: int = 300,
 ) -> float:
     """DSA score between two operators (``HavokOperator`` or square matrices).
 
@@ -807,13 +838,13 @@ def operator_distance(
     score_method : {"euclidean", "angular", "wasserstein"}, default "euclidean"
         See the module docstring. "euclidean" is in [0, 2], "angular" in [0, pi].
     n_restarts : int or None, default None
-        Extra random orthogonal starts (seeded by ``seed``) besides the ten closed-form
+        Extra random orthogonal starts (seeded by ``seed``) besides the 12 closed-form
         ones; ``None``: 4 for operators of size <= 32, else 0.
     seed : int or None, default 0
         Seed for the random starts.
-    max_iter : int, default 150
+    max_iter : int, default 300
         L-BFGS iterations of each polished run (for operators larger than 80, after 5
-        iterations from each of the 10 closed-form starts; up to 80, every start is
+        iterations from each of the 12 closed-form starts; up to 80, every start is
         polished). A run stops earlier once its loss no longer decreases. More
         iterations can only lower the distance.
 
@@ -925,7 +956,7 @@ def compare(
     time_dim: str = dims.TIME,
     feature_dim: str = dims.UNIT,
     n_restarts: int | None = None,
-    max_iter: int = 150,
+    max_iter: int = 300,
     seed: int | None = 0,
     progress: bool = True,
     n_jobs: int | None = None,
@@ -958,7 +989,7 @@ def compare(
         Dim names for DataArray input.
     n_restarts : int or None, default None
         Extra random starts of our Procrustes solver (see :func:`operator_distance`).
-    max_iter : int, default 150
+    max_iter : int, default 300
         Final L-BFGS iterations of our Procrustes solver (see :func:`operator_distance`).
     seed : int or None, default 0
         Seeds the random starts (and dsa-metric's torch RNG).

@@ -327,7 +327,7 @@ def test_matching_start_is_exact_for_normal_operators():
     for det in (1, -1):
         P = random_orthogonal(rng, n, det)
         A = P @ B @ P.T
-        C = dsa._matching_start(A, B)
+        C = dsa._matching_starts(A, B)[1]  # z = 1: exact for normal operators
         assert np.allclose(C @ C.T, np.eye(n), atol=1e-10)
         assert np.linalg.norm(A - C @ B @ C.T) < 1e-8
 
