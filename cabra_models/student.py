@@ -346,7 +346,8 @@ class Student(nn.Module):
 
     # ------------------------------------------------------------------ decoder
     def decode(self, task_inputs: torch.Tensor, z: torch.Tensor, sigma: torch.Tensor, *,
-               record_core: bool = False, _impl: str = "fused", _code_grad_tol: float = 1e-7) -> DecoderRollout:
+               record_core: bool = False, _impl: str = "fused", _code_grad_tol: float = 1e-7,
+               _grad_bf16: bool | None = None) -> DecoderRollout:
         """Closed-loop rollout under codes ``z`` (B, M, K) and segment mask ``sigma`` (B, L).
 
         The decoder reads ``task_inputs`` (B, L, 4) and its own arm's feedback, never the rule or
@@ -357,6 +358,8 @@ class Student(nn.Module):
         whole rollout is one autograd node with a hand-written reverse pass
         (:func:`cabra_models.fused_student.fused_decoder`); the codes' straight-through gradient,
         which needs every adapter's output, is formed once from all steps after the loop.
+        In float32 its after-the-loop gradient products use bfloat16 operands where the CPU has
+        bfloat16 matrix units (``_grad_bf16``, see :mod:`cabra_models.fused_student`).
         ``_impl="autograd"`` runs the same selected-adapter step through autograd
         (:class:`_CodeGradient`), ``_impl="dense"`` every adapter at every step (the references
         the tests compare against); soft codes always take the dense path.
@@ -392,7 +395,7 @@ class Student(nn.Module):
         one_hot = bool((zd - F.one_hot(zd.argmax(-1), K).to(zd.dtype)).abs().max() <= 1e-6)
         if _impl == "fused" and (not use or (one_hot and (cfg.phase_split or K == 1))):
             return self._decode_fused(task_inputs, w, zd.argmax(-1), sigma, W_ih, W_hh, b_ih, b_hh,
-                                      record_core, _code_grad_tol)
+                                      record_core, _code_grad_tol, _grad_bf16)
         W_r_T, b_r = _Deferred(self.readout.weight.T), self.readout.bias  # (H, 6), (6,)
         mode = None
         if use:
@@ -460,7 +463,7 @@ class Student(nn.Module):
             excitation=torch.stack(exc, 1), hidden=torch.stack(hts, 1),
             core=torch.stack(cores, 1) if record_core else None)
 
-    def _decode_fused(self, task_inputs, w, codes, sigma, W_ih, W_hh, b_ih, b_hh, record_core, tol):
+    def _decode_fused(self, task_inputs, w, codes, sigma, W_ih, W_hh, b_ih, b_hh, record_core, tol, grad_bf16):
         """The decoder through :func:`~cabra_models.fused_student.fused_decoder` (one-hot codes)."""
         cfg, arm = self.config, self.arm
         B, L, _ = task_inputs.shape
@@ -478,7 +481,7 @@ class Student(nn.Module):
             pre, W1[:, N_TASK_OBS:].T, (W_ih @ W2).T, W_ih @ b2 + b_ih + b_hh, W_hh.T, self.readout.weight,
             self.readout.bias, w if cfg.use_adapters else None, self.adapter_in, self.adapter_out, codes, seg,
             valid, state0, arm._packed, accumulate=cfg.residual_form == "accumulate", record_core=record_core,
-            code_grad_tol=tol)
+            code_grad_tol=tol, grad_bf16=grad_bf16)
         return DecoderRollout(
             hand=torch.cat([state0[:, None, STATE_LAYOUT["hand"]], S[..., STATE_LAYOUT["hand"]]], 1),
             activation=torch.cat([state0[:, None, STATE_LAYOUT["a"]], S[..., STATE_LAYOUT["a"]]], 1),

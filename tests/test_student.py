@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from cabra_models.arm import Arm
+from cabra_models.fused_student import bf16_matmul_supported
 from cabra_models.checkpoint import CheckpointError, load_checkpoint
 from cabra_models.rollout import Demonstrations
 from cabra_models.student import (EXT, RET, Student, StudentBatch, StudentConfig, adapter_ranks,
@@ -320,6 +321,27 @@ def test_fused_code_gradient_tolerance_changes_the_gradient_negligibly(batch):
     _, fast = _decoder_grads(student, batch, "fused")
     for name in exact:
         assert (fast[name] - exact[name]).abs().max() <= 1e-6 * exact[name].abs().max() + 1e-15, name
+
+
+@pytest.mark.skipif(not bf16_matmul_supported(), reason="no native bfloat16 matrix multiply on this CPU")
+def test_bfloat16_gradient_products_stay_close_to_float32(batch):
+    """float32 training forms its big after-the-loop gradient products from bfloat16 operands."""
+    student = _student(StudentConfig(n_hidden=64, n_codes=4))
+    grads = []
+    for low in (False, True):
+        enc = student.encode(batch.obs, batch.excitation, generator=torch.Generator().manual_seed(3))
+        dec = student.decode(batch.task_inputs, enc.z, enc.sigma, _grad_bf16=low)
+        loss = (dec.hand - batch.hand).abs().mean() + dec.excitation.square().mean()
+        student.zero_grad(set_to_none=True)
+        loss.backward()
+        grads.append({n: p.grad.clone() for n, p in student.named_parameters() if p.grad is not None})
+    exact, low = grads
+    for name in exact:
+        if name == "boundary_head.2.bias":  # shifts every boundary logit: its gradient is 0 in exact maths
+            continue
+        err = (low[name] - exact[name]).norm() / exact[name].norm()
+        assert err <= 2e-2, (name, float(err))
+    assert any((low[n] != exact[n]).any() for n in exact)  # the bfloat16 path did run
 
 
 @pytest.mark.parametrize("config", [dict(use_adapters=False, detach_recurrence=False),
