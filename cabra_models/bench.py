@@ -194,6 +194,7 @@ def bench_student(batch: int = 32, steps: int = 300, threads: int = 2, repeats: 
     from cabra_models.student import Student, StudentBatch, StudentConfig
 
     torch.set_num_threads(threads)
+    torch.set_flush_denormal(True)  # as training does
     gen = torch.Generator().manual_seed(0)
     with torch.random.fork_rng():
         torch.manual_seed(0)
