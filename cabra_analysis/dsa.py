@@ -998,8 +998,8 @@ def compare(
     n_jobs : int or None, default None
         Threads over which the fits and the pairs are spread (each on one BLAS thread;
         numpy releases the GIL in its linear algebra). ``None``: as many as BLAS may use
-        now (``OMP_NUM_THREADS`` or ``threadpoolctl`` limits). ``1`` runs in turn, with
-        BLAS threads as they are. The results do not depend on it.
+        now (``OMP_NUM_THREADS`` or ``threadpoolctl`` limits). ``1`` runs in turn, also on
+        one BLAS thread. The results do not depend on it.
     dsa_metric_options : mapping, optional
         Extra keyword arguments for dsa-metric's ``DSA`` (e.g. ``iters``, ``lr``).
 
@@ -1110,12 +1110,18 @@ def _n_jobs(n_jobs: int | None) -> int:
 
 
 def _map_threads(fn, items: Sequence[Any], n_jobs: int, bar) -> list[Any]:
-    """``[fn(x) for x in items]`` on ``n_jobs`` threads, one BLAS thread each; in order."""
+    """``[fn(x) for x in items]`` on ``n_jobs`` threads, one BLAS thread each; in order.
+
+    Every item runs on one BLAS thread, also with ``n_jobs=1``: a fit computed with another BLAS
+    thread count differs in its last bits, and the alignment's local search can then end in a
+    different minimum (seen: 1e-3 apart), so the results would depend on ``n_jobs``.
+    """
     if n_jobs <= 1 or len(items) <= 1:
         out = []
-        for x in items:
-            out.append(fn(x))
-            bar.update()
+        with threadpool_limits(limits=1, user_api="blas"):
+            for x in items:
+                out.append(fn(x))
+                bar.update()
         bar.close()
         return out
     from concurrent.futures import ThreadPoolExecutor, as_completed
