@@ -385,8 +385,7 @@ class Student(nn.Module):
         A_T = (W_ih @ W2).T  # (H, 4H)
         gate_bias = W_ih @ b2 + b_ih + b_hh  # (4H,)
         W_hh_T = W_hh.T  # (H, 4H)
-        W_fb = _Deferred(W1[:, N_TASK_OBS:].T)  # (14, H)
-        A_T = _Deferred(A_T)
+        W_fb = W1[:, N_TASK_OBS:].T  # (14, H)
         pre = torch.addmm(b1, task_inputs.reshape(B * L, N_TASK_OBS), W1[:, :N_TASK_OBS].T).view(B, L, H)
         # adapter mixing weights of every step, (B, L, K)
         w = (1 - sigma)[..., None] * z[:, None, 0] + sigma[..., None] * z[:, None, 1]
@@ -394,8 +393,9 @@ class Student(nn.Module):
         zd = z.detach()  # straight-through codes are one-hot up to rounding (1 - s + s)
         one_hot = bool((zd - F.one_hot(zd.argmax(-1), K).to(zd.dtype)).abs().max() <= 1e-6)
         if _impl == "fused" and (not use or (one_hot and (cfg.phase_split or K == 1))):
-            return self._decode_fused(task_inputs, w, zd.argmax(-1), sigma, W_ih, W_hh, b_ih, b_hh,
-                                      record_core, _code_grad_tol, _grad_bf16)
+            return self._decode_fused(pre, W_fb, A_T, gate_bias, W_hh_T, w, zd.argmax(-1), sigma, record_core,
+                                      _code_grad_tol, _grad_bf16)
+        W_fb, A_T = _Deferred(W_fb), _Deferred(A_T)
         W_r_T, b_r = _Deferred(self.readout.weight.T), self.readout.bias  # (H, 6), (6,)
         mode = None
         if use:
@@ -463,22 +463,20 @@ class Student(nn.Module):
             excitation=torch.stack(exc, 1), hidden=torch.stack(hts, 1),
             core=torch.stack(cores, 1) if record_core else None)
 
-    def _decode_fused(self, task_inputs, w, codes, sigma, W_ih, W_hh, b_ih, b_hh, record_core, tol, grad_bf16):
-        """The decoder through :func:`~cabra_models.fused_student.fused_decoder` (one-hot codes)."""
+    def _decode_fused(self, pre, W_fb, A_T, gate_bias, W_hh_T, w, codes, sigma, record_core, tol, grad_bf16):
+        """The decoder through :func:`~cabra_models.fused_student.fused_decoder` (one-hot codes),
+        from the terms :meth:`decode` prepared."""
         cfg, arm = self.config, self.arm
-        B, L, _ = task_inputs.shape
-        W1, b1 = self.dec_in[0].weight, self.dec_in[0].bias  # (H, 18), (H,)
-        W2, b2 = self.dec_in[2].weight, self.dec_in[2].bias  # (H, H), (H,)
-        pre = torch.addmm(b1, task_inputs.reshape(B * L, N_TASK_OBS), W1[:, :N_TASK_OBS].T).view(B, L, -1)
+        B, L, _ = pre.shape
         if not cfg.use_adapters:
             codes, valid, seg = codes[:, :0], self.valid_codes[:0], sigma.new_zeros(B, L, 0)
         elif cfg.phase_split:
             valid, seg = self.valid_codes, torch.stack([1 - sigma, sigma], -1).detach()
         else:  # a single code (K = 1): both segments use it
             codes, valid, seg = codes[:, :1], self.valid_codes[:1], sigma.new_ones(B, L, 1)
-        state0 = arm.reset(batch_size=B, dtype=W_hh.dtype)
+        state0 = arm.reset(batch_size=B, dtype=W_hh_T.dtype)
         S, hidden, exc, core = fused_decoder(
-            pre, W1[:, N_TASK_OBS:].T, (W_ih @ W2).T, W_ih @ b2 + b_ih + b_hh, W_hh.T, self.readout.weight,
+            pre, W_fb, A_T, gate_bias, W_hh_T, self.readout.weight,
             self.readout.bias, w if cfg.use_adapters else None, self.adapter_in, self.adapter_out, codes, seg,
             valid, state0, arm._packed, accumulate=cfg.residual_form == "accumulate", record_core=record_core,
             code_grad_tol=tol, grad_bf16=grad_bf16)
