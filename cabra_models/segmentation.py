@@ -32,6 +32,7 @@ import torch.nn.functional as F
 
 __all__ = [
     "boundary_sample",
+    "code_entropy",
     "gumbel_noise",
     "kl_boundary",
     "kl_codes_uniform",
@@ -195,8 +196,8 @@ def poisson_log_prior(n_steps: int, midpoint: torch.Tensor | int, dtype: torch.d
     return torch.log_softmax(logp, -1).to(dtype)
 
 
-def kl_codes_uniform(logits: torch.Tensor, phase_split: bool = True) -> torch.Tensor:
-    """KL(q || uniform over the valid codes), summed over segments, averaged over the batch.
+def kl_codes_uniform(logits: torch.Tensor, phase_split: bool = True, *, over: str = "trial") -> torch.Tensor:
+    """KL(q || uniform over the valid codes), summed over segments.
 
     ``q = softmax`` of the (unmasked) logits restricted to each segment's valid codes;
     ``KL = sum_i q_i log q_i + log K_valid``.
@@ -204,19 +205,50 @@ def kl_codes_uniform(logits: torch.Tensor, phase_split: bool = True) -> torch.Te
     Parameters
     ----------
     logits : tensor (B, M, K)
+    over : {"trial", "batch"}
+        ``"trial"`` (CompILE's prior): the KL of each trial's q, averaged over the batch; it is
+        smallest when every trial's codes are equally likely, whatever the trial.
+        ``"batch"``: the KL of the batch-mean q (the marginal code usage); it is zero for
+        deterministic codes as long as the batch uses the valid codes equally.
 
     Example
     -------
     >>> kl_codes_uniform(torch.zeros(3, 2, 4)).item()                # uniform: no divergence
     0.0
+    >>> one_to_one = torch.eye(2).repeat(1, 2).reshape(2, 2, 2) * 50   # trial i picks code i
+    >>> round(kl_codes_uniform(one_to_one, False, over="batch").item(), 6)
+    0.0
     """
+    if over not in ("trial", "batch"):
+        raise ValueError(f'over must be "trial" or "batch", got {over!r}')
     B, M, K = logits.shape
     valid = phase_mask(K, M, phase_split)
     total = logits.new_zeros(())
     for m in range(M):
         lq = torch.log_softmax(logits[:, m, valid[m]], -1)  # (B, K_valid)
+        if over == "batch":
+            lq = torch.logsumexp(lq, 0, keepdim=True) - math.log(B)  # log of the batch-mean q
         total = total + (lq.exp() * lq).sum(-1).mean() + math.log(int(valid[m].sum()))
     return total
+
+
+def code_entropy(logits: torch.Tensor, phase_split: bool = True) -> torch.Tensor:
+    """Mean entropy (nats) of a trial's code distribution over its valid codes, averaged over segments.
+
+    ``log K_valid`` for flat logits, 0 for deterministic codes: how decided the encoder is.
+
+    Example
+    -------
+    >>> round(code_entropy(torch.zeros(3, 2, 4)).item(), 4)  # log 2
+    0.6931
+    """
+    B, M, K = logits.shape
+    valid = phase_mask(K, M, phase_split)
+    total = logits.new_zeros(())
+    for m in range(M):
+        lq = torch.log_softmax(logits[:, m, valid[m]], -1)
+        total = total - (lq.exp() * lq).sum(-1).mean()
+    return total / M
 
 
 def kl_boundary(logits: torch.Tensor, log_prior: torch.Tensor) -> torch.Tensor:

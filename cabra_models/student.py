@@ -53,7 +53,7 @@ from torch import nn
 
 from cabra_models.arm import STATE_LAYOUT, Arm
 from cabra_models.fused_student import fused_decoder
-from cabra_models.segmentation import (boundary_sample, kl_boundary, kl_codes_uniform, phase_mask,
+from cabra_models.segmentation import (boundary_sample, code_entropy, kl_boundary, kl_codes_uniform, phase_mask,
                                        phase_mask_logits, poisson_log_prior, segment_mask,
                                        straight_through_gumbel)
 from cabra_models.tasks import FULL_TASKS
@@ -96,6 +96,7 @@ class StudentConfig:
     # loss weights
     hand: float = 1.0
     beta_z: float = 0.3
+    kl_z_over: str = "trial"  # "trial": CompILE's per-trial KL_z; "batch": KL_z of the batch's code usage
     beta_b: float = 0.1
     diayn: float = 1.0
     rate: float = 1e-3
@@ -106,6 +107,8 @@ class StudentConfig:
     def __post_init__(self):
         if self.residual_form not in RESIDUAL_FORMS:
             raise ValueError(f"residual_form must be one of {RESIDUAL_FORMS}, got {self.residual_form!r}")
+        if self.kl_z_over not in ("trial", "batch"):
+            raise ValueError(f'kl_z_over must be "trial" or "batch", got {self.kl_z_over!r}')
         if self.n_segments != 2:
             raise ValueError(f"the decoder mixes two segments (extension, retraction); got n_segments={self.n_segments}")
         if self.phase_split and self.n_codes % self.n_segments:
@@ -521,7 +524,7 @@ class Student(nn.Module):
                     for m, disc in enumerate(self.discriminators))
         parts = {
             "hand": cfg.hand * hand,
-            "kl_z": cfg.beta_z * kl_codes_uniform(enc.code_logits, cfg.phase_split),
+            "kl_z": cfg.beta_z * kl_codes_uniform(enc.code_logits, cfg.phase_split, over=cfg.kl_z_over),
             "kl_b": cfg.beta_b * kl_boundary(enc.boundary_logits, log_prior),
             "rate": cfg.rate * dec.hidden.abs().mean(),
             "muscle": cfg.muscle * dec.activation.abs().sum(-1).mean(),
@@ -532,6 +535,7 @@ class Student(nn.Module):
         total = sum(parts.values())
         out = {k: float(v.detach()) for k, v in parts.items()}
         out["hand_l1"] = float(hand.detach())
+        out["code_entropy"] = float(code_entropy(enc.code_logits.detach(), cfg.phase_split))
         return total, out
 
 

@@ -10,7 +10,8 @@ exactly as the uninterrupted one.
 
 History (``checkpoint.pt["history"]``, shipped as ``history.json``)::
 
-    train: every ``log_every`` iterations, the mean of each weighted loss part and the hand L1 (m)
+    train: every ``log_every`` iterations, the mean of each weighted loss part, the hand L1 (m) and
+           the code entropy (nats per trial and segment; log 5 when the codes are undecided)
     eval:  every ``eval_every``, held-out hand L1 per task, mean, worst, natural code pairs, and
            the effective ranks of Figure 4B (core manifold, per adapter, union; bootstrap mean, se)
 

@@ -8,7 +8,7 @@ import pytest
 import torch
 from scipy.stats import poisson
 
-from cabra_models.segmentation import (boundary_sample, kl_boundary, kl_codes_uniform, phase_mask,
+from cabra_models.segmentation import (boundary_sample, code_entropy, kl_boundary, kl_codes_uniform, phase_mask,
                                        phase_mask_logits, poisson_log_prior, segment_mask,
                                        straight_through_gumbel)
 
@@ -94,6 +94,35 @@ def test_kl_codes_against_hand_computation():
     np.testing.assert_allclose(float(kl_codes_uniform(logits, phase_split=False)),
                                np.sum(q * np.log(q * 6)) / 3, rtol=1e-12)
     assert float(kl_codes_uniform(torch.zeros(2, 2, 6))) == pytest.approx(0.0, abs=1e-7)
+
+
+def test_kl_codes_over_batch_is_the_kl_of_the_mean_usage():
+    logits = torch.randn(4, 2, 6, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    want = 0.0
+    for m, sl in enumerate((slice(0, 3), slice(3, 6))):
+        q = torch.softmax(logits[:, m, sl], -1).numpy().mean(0)
+        want += np.sum(q * np.log(q * 3))
+    np.testing.assert_allclose(float(kl_codes_uniform(logits, over="batch")), want, rtol=1e-12)
+    # deterministic codes cost nothing when the batch uses them evenly, and log 3 per segment if one code takes all
+    even = torch.full((3, 2, 6), -1e3, dtype=torch.float64)
+    even[torch.arange(3), 0, torch.arange(3)] = 0
+    even[torch.arange(3), 1, 3 + torch.arange(3)] = 0
+    assert float(kl_codes_uniform(even, over="batch")) == pytest.approx(0.0, abs=1e-9)
+    assert float(kl_codes_uniform(even, over="trial")) == pytest.approx(2 * np.log(3), rel=1e-9)
+    collapsed = torch.zeros(3, 2, 6, dtype=torch.float64)
+    collapsed[:, 0, 0] = collapsed[:, 1, 3] = 1e3
+    assert float(kl_codes_uniform(collapsed, over="batch")) == pytest.approx(2 * np.log(3), rel=1e-9)
+    with pytest.raises(ValueError, match="over"):
+        kl_codes_uniform(logits, over="marginal")
+
+
+def test_code_entropy_is_log_k_minus_the_per_trial_kl():
+    logits = torch.randn(5, 2, 8, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    want = np.log(4) - float(kl_codes_uniform(logits)) / 2  # two segments of four valid codes
+    assert float(code_entropy(logits)) == pytest.approx(want, rel=1e-12)
+    sure = torch.zeros(2, 2, 8, dtype=torch.float64)
+    sure[:, 0, 1] = sure[:, 1, 6] = 1e3
+    assert float(code_entropy(sure)) == pytest.approx(0.0, abs=1e-9)
 
 
 def test_kl_boundary_against_hand_computation():
