@@ -119,7 +119,7 @@ def _bool(text: str) -> bool:
 
 def _add_flags(parser: argparse.ArgumentParser, cls, prefix: str = "") -> None:
     for f in dataclasses.fields(cls):
-        kind = _bool if isinstance(f.default, bool) else type(f.default)
+        kind = _bool if isinstance(f.default, bool) else float if f.default is None else type(f.default)
         parser.add_argument(f"--{prefix}{f.name.replace('_', '-')}", dest=f"{prefix.replace('-', '_')}{f.name}",
                             type=kind, default=None, help=f"default {f.default}")
 

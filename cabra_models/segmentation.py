@@ -101,12 +101,17 @@ def phase_mask_logits(logits: torch.Tensor, phase_split: bool = True) -> torch.T
 
 
 def straight_through_gumbel(logits: torch.Tensor, tau: float, generator: torch.Generator | None = None,
-                            hard_eval: bool = False) -> torch.Tensor:
+                            hard_eval: bool = False, tau_grad: float | None = None) -> torch.Tensor:
     """Straight-through Gumbel-softmax over the last axis: one-hot forward, soft gradient.
 
     ``y = onehot(argmax(y_soft)) - y_soft.detach() + y_soft`` with
     ``y_soft = softmax((logits + g) / tau)``. ``hard_eval=True`` returns ``onehot(argmax logits)``
     without noise (evaluation). ``-inf`` logits (masked codes) are never chosen.
+
+    ``tau_grad`` (default ``tau``) sets the temperature of the soft sample the gradient flows
+    through; the forward one-hot sample is the same for every temperature (the argmax of
+    ``logits + g``). At a low ``tau`` the soft sample is itself nearly one-hot and its Jacobian
+    nearly zero, except on draws where two codes nearly tie.
 
     Example
     -------
@@ -116,8 +121,9 @@ def straight_through_gumbel(logits: torch.Tensor, tau: float, generator: torch.G
     """
     if hard_eval:
         return F.one_hot(logits.argmax(-1), logits.shape[-1]).to(logits.dtype)
-    y_soft = torch.softmax((logits + gumbel_noise(logits.shape, generator, logits.dtype)) / tau, -1)
-    hard = F.one_hot(y_soft.argmax(-1), logits.shape[-1]).to(logits.dtype)
+    perturbed = logits + gumbel_noise(logits.shape, generator, logits.dtype)
+    y_soft = torch.softmax(perturbed / (tau if tau_grad is None else tau_grad), -1)
+    hard = F.one_hot(perturbed.argmax(-1), logits.shape[-1]).to(logits.dtype)
     return hard - y_soft.detach() + y_soft
 
 

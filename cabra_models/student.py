@@ -86,6 +86,7 @@ class StudentConfig:
     diayn_hidden: int = 64
     diayn_bins: int = 3
     tau_z: float = 0.1  # code Gumbel-softmax temperature
+    tau_z_grad: float | None = None  # temperature of the codes' straight-through gradient (None: tau_z)
     tau_b: float = 0.1  # boundary Gumbel-softmax temperature
     residual_form: str = "perturb"  # "perturb": h~_t = h_t + D_t; "accumulate": h~_t = h~_{t-1} + D_t
     use_adapters: bool = True
@@ -343,7 +344,7 @@ class Student(nn.Module):
         r = (s @ e) / s.sum(-1, keepdim=True).clamp_min(1e-6)  # (B, M, H)
         logits = self.code_head(r)  # (B, M, K)
         z = straight_through_gumbel(phase_mask_logits(logits, cfg.phase_split), cfg.tau_z, generator,
-                                    hard_eval=hard)  # (B, M, K)
+                                    hard_eval=hard, tau_grad=cfg.tau_z_grad)  # (B, M, K)
         task_logits = self.task_head(r[:, cfg.task_segment])  # (B, n_tasks)
         return Encoding(e, b_logits, b, sigma, logits, z, task_logits)
 

@@ -49,6 +49,23 @@ def test_straight_through_is_one_hot_forward_with_soft_gradient():
     assert logits.grad.abs().sum() > 0
 
 
+def test_straight_through_gradient_temperature_changes_the_gradient_only():
+    from cabra_models.segmentation import gumbel_noise
+    logits = torch.randn(64, 5, generator=torch.Generator().manual_seed(3), requires_grad=True)
+    weights = torch.randn(64, 5, generator=torch.Generator().manual_seed(4))
+    y_low = straight_through_gumbel(logits, 0.1, torch.Generator().manual_seed(5))
+    y_grad = straight_through_gumbel(logits, 0.1, torch.Generator().manual_seed(5), tau_grad=1.0)
+    assert torch.equal(y_low.detach(), y_grad.detach())  # the same sample forward
+    (g_low,) = torch.autograd.grad((y_low * weights).sum(), logits)
+    (g_one,) = torch.autograd.grad((y_grad * weights).sum(), logits)
+    l2 = logits.detach().clone().requires_grad_(True)
+    soft = torch.softmax(l2 + gumbel_noise((64, 5), torch.Generator().manual_seed(5)), -1)
+    (soft * weights).sum().backward()
+    torch.testing.assert_close(g_one, l2.grad)
+    # at tau = 0.1 most draws are decided and pass almost no gradient
+    assert g_low.abs().sum(-1).median() < 0.1 * g_one.abs().sum(-1).median()
+
+
 def test_boundary_sample_and_segment_mask():
     logits = torch.randn(4, 30, generator=torch.Generator().manual_seed(0))
     b = boundary_sample(logits, 0.1, torch.Generator().manual_seed(0))
