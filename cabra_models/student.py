@@ -93,6 +93,7 @@ class StudentConfig:
     detach_recurrence: bool = True  # decoder pass: LSTM weights detached
     phase_split: bool = True  # codes 0..K/2-1 extension, K/2..K-1 retraction
     adapter_out_scale: float = 2.0  # W_out scaled at initialisation
+    normalize_inputs: bool = True  # standardise observations and commands by the training demonstrations' statistics
     task_segment: int = 0  # the segment whose pooled encoding the task head reads
     # loss weights
     hand: float = 1.0
@@ -315,6 +316,25 @@ class Student(nn.Module):
         self.discriminators = nn.ModuleList(_mlp(n_feat, cfg.diayn_hidden, cfg.codes_per_segment)
                                             for _ in range(M))
         self.register_buffer("valid_codes", phase_mask(K, M, cfg.phase_split), persistent=False)  # (M, K)
+        # x -> (x - shift) / scale on the 18 observations and 6 commands, set by set_input_statistics
+        self.register_buffer("input_shift", torch.zeros(OBS_SIZE + cfg.n_muscles))
+        self.register_buffer("input_scale", torch.ones(OBS_SIZE + cfg.n_muscles))
+
+    @torch.no_grad()
+    def set_input_statistics(self, obs: torch.Tensor, excitation: torch.Tensor, floor: float = 1e-3) -> None:
+        """Standardise the inputs of both passes by the mean and standard deviation (over trials and
+        steps, floored at ``floor``) of demonstrations ``obs`` (B, L, 18) and ``excitation`` (B, L, 6).
+
+        Without it the encoder reads the teacher's commands (standard deviations 0.006-0.15) and the
+        body feedback (muscle velocities about 0.01) nearly unchanged across tasks: a task head on the
+        encoder did not learn the five tasks in 150 iterations, and did within 75 once standardised.
+        The statistics are buffers, saved with the weights. No-op unless ``config.normalize_inputs``.
+        """
+        if not self.config.normalize_inputs:
+            return
+        x = torch.cat([obs, excitation], -1).reshape(-1, OBS_SIZE + self.config.n_muscles).double()
+        self.input_shift.copy_(x.mean(0))
+        self.input_scale.copy_(x.std(0).clamp_min(floor))
 
     # ------------------------------------------------------------------ encoder
     def encode(self, obs: torch.Tensor, excitation: torch.Tensor, *, generator: torch.Generator | None = None,
@@ -336,7 +356,8 @@ class Student(nn.Module):
             raise ValueError(f"excitation: expected shape {tuple(obs.shape[:2]) + (cfg.n_muscles,)}, "
                              f"got {tuple(excitation.shape)}")
         hard = (not self.training) if hard is None else hard
-        e, _ = self.core(self.enc_in(torch.cat([obs, excitation], -1)))  # (B, L, H)
+        x = (torch.cat([obs, excitation], -1) - self.input_shift.to(obs.dtype)) / self.input_scale.to(obs.dtype)
+        e, _ = self.core(self.enc_in(x))  # (B, L, H)
         b_logits = self.boundary_head(e).squeeze(-1)  # (B, L)
         b = boundary_sample(b_logits, cfg.tau_b, generator, hard_eval=hard)  # (B, L)
         sigma = segment_mask(b)  # (B, L)
@@ -384,6 +405,9 @@ class Student(nn.Module):
         if cfg.detach_recurrence:
             W_ih, W_hh, b_ih, b_hh = W_ih.detach(), W_hh.detach(), b_ih.detach(), b_hh.detach()
         W1, b1 = self.dec_in[0].weight, self.dec_in[0].bias  # (H, 18), (H,)
+        # the input standardisation folded into the first layer: W1 (x - m) / s = (W1 / s) x - (W1 / s) m
+        W1 = W1 / self.input_scale[:OBS_SIZE].to(W1.dtype)
+        b1 = b1 - W1 @ self.input_shift[:OBS_SIZE].to(W1.dtype)
         W2, b2 = self.dec_in[2].weight, self.dec_in[2].bias  # (H, H), (H,)
         # the second MLP layer folded into the gates: W_ih (W2 a + b2) = (W_ih W2) a + W_ih b2
         A_T = (W_ih @ W2).T  # (H, 4H)

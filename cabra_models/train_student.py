@@ -183,6 +183,9 @@ def train_student(out_dir: str | Path, teacher=None, model_config: StudentConfig
         with torch.random.fork_rng():  # parameter initialisation only; the global state is left alone
             torch.manual_seed(train_config.seed)
             student = Student(model_config)
+        demos = list(data["train"].values())  # every step of every training trial, whatever its length
+        student.set_input_statistics(torch.cat([d.obs.reshape(-1, d.obs.shape[-1]) for d in demos])[None],
+                                     torch.cat([d.excitation.reshape(-1, d.excitation.shape[-1]) for d in demos])[None])
         optimizer = torch.optim.Adam(student.parameters(), lr=train_config.lr)
     cfg = train_config
     torch.set_num_threads(cfg.threads)

@@ -94,11 +94,18 @@ def test_encoder_codes_respect_the_phase_split(batch):
         assert torch.all(z.sum(-1) == 1)
 
 
-def test_decoder_equals_an_lstmcell_closed_loop_when_adapters_are_zero(batch):
-    """Independent reference: nn.LSTMCell with the core's weights, the same MLP, the same arm."""
+@pytest.mark.parametrize("standardised", [False, True])
+def test_decoder_equals_an_lstmcell_closed_loop_when_adapters_are_zero(batch, standardised):
+    """Independent reference: nn.LSTMCell with the core's weights, the same MLP, the same arm; with
+    input statistics, the reference standardises each step's observation before the MLP."""
     student = _student().double()
     with torch.no_grad():
         student.adapter_out.zero_()
+    shift, scale = torch.zeros(18, dtype=torch.float64), torch.ones(18, dtype=torch.float64)
+    if standardised:
+        student.set_input_statistics(batch.obs.double(), batch.excitation.double())
+        shift, scale = student.input_shift[:18], student.input_scale[:18]
+        assert (scale != 1).all() and (shift != 0).any()
     B, L = batch.obs.shape[:2]
     z = torch.zeros(B, 2, 4, dtype=torch.float64)
     z[:, 0, 1] = z[:, 1, 2] = 1
@@ -113,11 +120,27 @@ def test_decoder_equals_an_lstmcell_closed_loop_when_adapters_are_zero(batch):
     hands = [arm.hand(s)]
     with torch.no_grad():
         for t in range(L):
-            x = student.dec_in(torch.cat([batch.task_inputs[:, t].double(), arm.observe(s)], -1))
-            h, c = cell(x, (h, c))
+            obs = torch.cat([batch.task_inputs[:, t].double(), arm.observe(s)], -1)
+            h, c = cell(student.dec_in((obs - shift) / scale), (h, c))
             s = arm.step(s, torch.sigmoid(student.readout(h)))
             hands.append(arm.hand(s))
     torch.testing.assert_close(dec.hand.detach(), torch.stack(hands, 1), rtol=0, atol=1e-10)
+
+
+def test_input_statistics_standardise_the_encoder_input(batch):
+    student = _student()
+    student.set_input_statistics(batch.obs, batch.excitation)
+    x = torch.cat([batch.obs, batch.excitation], -1)
+    z = (x - x.mean((0, 1))) / x.std((0, 1)).clamp_min(1e-3)
+    torch.testing.assert_close(z.mean((0, 1)), torch.zeros(24), atol=1e-5, rtol=0)
+    reference = _student()  # identity statistics, fed the standardised input by hand
+    with torch.no_grad():
+        got = student.encode(batch.obs, batch.excitation, hard=True)
+        e, _ = reference.core(reference.enc_in(z))
+    torch.testing.assert_close(got.hidden, e, atol=1e-5, rtol=1e-4)
+    off = _student(StudentConfig(n_hidden=16, n_codes=4, normalize_inputs=False))
+    off.set_input_statistics(batch.obs, batch.excitation)
+    assert torch.equal(off.input_scale, torch.ones(24)) and torch.equal(off.input_shift, torch.zeros(24))
 
 
 def test_residual_forms_differ_as_specified(batch):
@@ -233,6 +256,9 @@ def test_resume_equals_uninterrupted(tmp_path, demos):
                                                                                "iter_000006.safetensors"]
     rebuilt = load_student_checkpoint(tmp_path / "a" / "checkpoint.pt")
     assert rebuilt.config == TINY
+    # the input statistics come from the training demonstrations and travel with the weights
+    obs = torch.cat([d.obs.reshape(-1, 18) for d in demos.values()])
+    torch.testing.assert_close(rebuilt.input_shift[:18], obs.mean(0), atol=1e-5, rtol=1e-5)
     stored = load_demonstrations(tmp_path / "a" / "demonstrations.pt")
     assert torch.equal(stored["train"]["FullReach", 5].hand, demos["FullReach", 5].hand)
 
