@@ -26,9 +26,11 @@ solves its Procrustes problem over the whole orthogonal group:
 
 How it is computed: ``H^T H`` comes from lagged covariances (by FFT) and a Toeplitz
 recursion over delay blocks, never forming ``H``; its top ``rank`` eigenvectors
-(LAPACK ``evr``, float64) give ``U``, and ``V = H U S^-1`` is a correlation in time,
-also by FFT. (The Gram matrix squares the condition number; if the kept singular
-values span more than 1e5, a thin SVD of ``H`` is used instead.)
+(LAPACK ``evr``, float64, called without the GIL: :mod:`cabra_analysis._lapack`) give
+``U``, and ``V = H U S^-1`` is a correlation in time, also by FFT. (The Gram matrix
+squares the condition number; if the kept singular values span more than 1e5, a thin
+SVD of ``H`` is used instead.) At the paper's sizes the eigendecomposition is ~80% of a
+fit.
 
 The Procrustes problem is solved by a Riemannian L-BFGS on O(r) in float64 (left
 trivialisation ``C -> C cay(Omega)``, Cayley retraction through a Cholesky factor)
@@ -96,7 +98,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from scipy.optimize import linear_sum_assignment
 from threadpoolctl import threadpool_limits
 
-from . import dims
+from . import _lapack, dims
 from ._checks import as_trials, check_finite, check_int, to_numpy
 from ._version import cabra_version
 
@@ -224,13 +226,15 @@ def _hankel_gram(X: np.ndarray, p: int, tau: int) -> np.ndarray:
         e0 = X[:, :span].reshape(K, p - 1, tau, N).transpose(0, 2, 1, 3).reshape(K * tau, -1)
         e1 = X[:, t_emb:t_emb + span].reshape(K, p - 1, tau, N).transpose(0, 2, 1, 3).reshape(K * tau, -1)
         delta = (e1.T @ e1 - e0.T @ e0).reshape(p - 1, N, p - 1, N)
-        for u in range(1, p):
-            Gu[u, :, 0, :] = Gu[0, :, u, :].T
-            Gu[u, :, 1:, :] = Gu[u - 1, :, :-1, :] + delta[u - 1]
+        for u in range(1, p):  # blocks v >= u only; the others are their transposes
+            Gu[u, :, u:, :] = Gu[u - 1, :, u - 1:-1, :] + delta[u - 1, :, u - 1:, :]
+        for u in range(p - 1):
+            Gu[u + 1:, :, u, :] = Gu[u, :, u + 1:, :].transpose(1, 2, 0)
+    for u in range(p):  # the FFT leaves the diagonal blocks symmetric only to rounding
+        D = Gu[u, :, u, :]
+        Gu[u, :, u, :] = 0.5 * (D + D.T)
     # Hankel block i has offset (p - 1 - i) tau: reverse both block axes
-    G = Gu[::-1, :, ::-1, :].reshape(p * N, p * N)
-    G = 0.5 * (G + G.T)
-    return np.ascontiguousarray(G)
+    return np.ascontiguousarray(Gu[::-1, :, ::-1, :]).reshape(p * N, p * N)
 
 
 @dataclass(frozen=True)
@@ -370,7 +374,9 @@ def fit_operator(
         raise ValueError(f"lamb: expected a finite non-negative float, got {lamb!r}")
 
     G = _hankel_gram(data, p, tau)
-    evals, U = scipy.linalg.eigh(G, subset_by_index=[n_cols - rank, n_cols - 1], driver="evr")
+    # LAPACK dsyevr, as scipy.linalg.eigh(G, subset_by_index=..., driver="evr") but
+    # without holding the GIL (fits run in threads)
+    evals, U = _lapack.eigh_top(G, rank)
     evals, U = evals[::-1], U[:, ::-1]
     top = max(evals[0], np.finfo(float).tiny)
     if evals[-1] <= 1e-12 * top:

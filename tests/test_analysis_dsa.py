@@ -355,3 +355,26 @@ def test_very_large_havok_operator_and_its_similarity_copy_are_zero(det):
     A = dsa.fit_operator(trials(0), n_delays=25, rank=130).A_v
     P = random_orthogonal(np.random.default_rng(7), 130, det)
     assert dsa.operator_distance(A, P @ A @ P.T) <= 1e-5
+
+
+# ---------------------------------------------------------------- the fast paths' pieces
+def test_eigh_top_is_scipy_evr_bit_for_bit():
+    """The GIL-free dsyevr call is scipy's eigh(..., driver="evr") with the same arguments."""
+    import scipy.linalg
+
+    from cabra_analysis import _lapack
+
+    rng = np.random.default_rng(0)
+    X = rng.standard_normal((60, 40))
+    G = X.T @ X
+    G = 0.5 * (G + G.T)
+    for k in (1, 7, 40):
+        w, U = _lapack.eigh_top(G, k)
+        w0, U0 = scipy.linalg.eigh(G, subset_by_index=[40 - k, 39], driver="evr")
+        assert np.array_equal(w, w0) and np.array_equal(U, U0)
+    G0 = G.copy()
+    _lapack.eigh_top(G, 5)
+    np.testing.assert_array_equal(G, G0)  # input untouched
+    with pytest.raises(ValueError, match="1 <= k <= 40"):
+        _lapack.eigh_top(G, 41)
+
