@@ -7,7 +7,8 @@ one instead of ~2x. The same routines are reached here through the C function
 pointers scipy publishes for Cython (``scipy.linalg.cython_lapack.__pyx_capi__``, as
 numba does) and called with :mod:`ctypes`, which releases the GIL during a foreign
 call. It is the same LAPACK, with the same arguments and optimal workspace as scipy's
-wrappers, so the results are bit-identical to theirs.
+wrappers, so the results are bit-identical to theirs. :func:`address` gives the same
+pointers to the compiled alignment loop (:mod:`cabra_analysis._lbfgs`).
 
 Arrays are passed in C order; LAPACK reads them as Fortran arrays, i.e. transposed.
 """
@@ -86,5 +87,3 @@ def eigh_top(a: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     if m.value != k:  # pragma: no cover - range by index always returns k
         raise np.linalg.LinAlgError(f"LAPACK dsyevr returned {m.value} eigenpairs, expected {k}")
     return w[:k].copy(), z.T
-
-

@@ -33,7 +33,9 @@ SVD of ``H`` is used instead.) At the paper's sizes the eigendecomposition is ~8
 fit.
 
 The Procrustes problem is solved by a Riemannian L-BFGS on O(r) in float64 (left
-trivialisation ``C -> C cay(Omega)``, Cayley retraction through a Cholesky factor)
+trivialisation ``C -> C cay(Omega)``, Cayley retraction through a block inverse of
+``I - Omega/2``), compiled with numba (:mod:`cabra_analysis._lbfgs`; the first call in
+a fresh environment compiles for some seconds, then the code is cached on disk),
 in the real Schur basis of ``B``. HAVOK operators are close to normal with clustered
 eigenvalues (all near the unit circle), so the Hessian is nearly block diagonal over
 pairs of Schur blocks and badly conditioned in any other basis; the preconditioner is
@@ -55,7 +57,9 @@ start briefly and polish the best of each determinant component (in both orienta
 up to r = 120). No local search guarantees the global minimum; the lowest found is
 returned.
 The r x r products run on one BLAS thread; :func:`compare` spreads fits and pairs over
-threads (``n_jobs``).
+threads (``n_jobs``; the heavy parts release the GIL), starting each pair as soon as its
+two operators are fitted, and computes each operator's eigen- and Schur decompositions
+once, not once per pair.
 
 What the paper's numbers may carry: the paper computed DSA with dsa-metric, which
 optimises ``C`` with Adam through a Cayley map from a random start (1500 steps,
@@ -87,6 +91,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -98,7 +103,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from scipy.optimize import linear_sum_assignment
 from threadpoolctl import threadpool_limits
 
-from . import _lapack, dims
+from . import _lapack, _lbfgs, dims
 from ._checks import as_trials, check_finite, check_int, to_numpy
 from ._version import cabra_version
 
@@ -416,28 +421,6 @@ def fit_operator(
 # --------------------------------------------------------------------------------------
 # the Procrustes problem over O(r)
 # --------------------------------------------------------------------------------------
-def _cayley(W: np.ndarray) -> np.ndarray:
-    """Orthogonal ``(I - W/2)^-1 (I + W/2)`` for skew ``W``, by Cholesky (matmul-bound).
-
-    With ``K = W/2``: ``(I - K)^-1 (I + K) = 2 (I - K)^-1 - I`` and
-    ``(I - K)^-1 = (I + K) (I - K^2)^-1``, where ``I - K^2 = I + K^T K`` is symmetric
-    positive definite. (LU with triangular solves is slower at these sizes.)
-    """
-    n = W.shape[0]
-    K = 0.5 * W
-    M = -(K @ K)
-    M[np.diag_indices(n)] += 1.0
-    chol, info = scipy.linalg.lapack.dpotrf(M, lower=1, clean=1)
-    if info != 0:  # pragma: no cover - I + K^T K is always positive definite
-        return np.linalg.solve(np.eye(n) - K, np.eye(n) + K)
-    linv, _ = scipy.linalg.lapack.dtrtri(chol, lower=1)  # upper triangle stays zero
-    P = K
-    P[np.diag_indices(n)] += 1.0  # K is no longer needed: reuse it as I + K
-    R = 2.0 * (P @ (linv.T @ linv))
-    R[np.diag_indices(n)] -= 1.0
-    return R
-
-
 def _best_signs(Ws: np.ndarray) -> np.ndarray:
     """Signs ``d`` maximising ``d^T Ws d`` (symmetric ``Ws``): spectral start + greedy flips."""
     n = Ws.shape[0]
@@ -467,18 +450,21 @@ def _flip_cheapest(Ws: np.ndarray, d: np.ndarray) -> np.ndarray:
     return d2
 
 
-def _starts(A: np.ndarray, B: np.ndarray) -> list[np.ndarray]:
-    """Closed-form starting points for ``max_C <A, C B C^T>``, both det components."""
+def _symmetric_bases(A: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Eigenvectors of ``A + A^T``, ``A^T A`` and ``A A^T`` (the bases of :func:`_starts`)."""
+    return tuple(np.linalg.eigh(f)[1] for f in (A + A.T, A.T @ A, A @ A.T))
+
+
+def _starts(A: np.ndarray, B: np.ndarray, bases_a: Sequence[np.ndarray] | None = None,
+            bases_b: Sequence[np.ndarray] | None = None) -> list[np.ndarray]:
+    """Closed-form starting points for ``max_C <A, C B C^T>``, both det components.
+
+    ``bases_a``, ``bases_b``: :func:`_symmetric_bases` of ``A`` and ``B`` if already known.
+    """
     n = A.shape[0]
-    bases = [(np.eye(n), np.eye(n))]
-    for fA, fB in (
-        (A + A.T, B + B.T),
-        (A.T @ A, B.T @ B),
-        (A @ A.T, B @ B.T),
-    ):
-        _, EA = np.linalg.eigh(fA)
-        _, EB = np.linalg.eigh(fB)
-        bases.append((EA, EB))
+    bases_a = _symmetric_bases(A) if bases_a is None else bases_a
+    bases_b = _symmetric_bases(B) if bases_b is None else bases_b
+    bases = [(np.eye(n), np.eye(n))] + list(zip(bases_a, bases_b))
     starts = []
     for EA, EB in bases:
         MA = EA.T @ A @ EA
@@ -491,7 +477,8 @@ def _starts(A: np.ndarray, B: np.ndarray) -> list[np.ndarray]:
     return starts
 
 
-def _matching_starts(A: np.ndarray, B: np.ndarray) -> list[np.ndarray]:
+def _matching_starts(A: np.ndarray, B: np.ndarray, eig_a: tuple | None = None,
+                     eig_b: tuple | None = None) -> list[np.ndarray]:
     """Orthogonal ``C`` mapping eigenvectors of ``B`` onto those of ``A``, eigenvalues matched.
 
     For normal ``A`` and ``B``, ``min_U ||A - U B U^*||`` over unitary ``U`` is the optimal
@@ -504,10 +491,11 @@ def _matching_starts(A: np.ndarray, B: np.ndarray) -> list[np.ndarray]:
     ``M2 = (U^* A U) o (W^* B^T W)^T``, maximised over the torus approximately by its
     leading eigenvector and a projected power iteration (phase synchronisation).
     Returns the orthogonal polar factors of ``C`` for the synchronised phases and for
-    ``z = 1``; an empty list if the eigenvectors are not finite.
+    ``z = 1``; an empty list if the eigenvectors are not finite. ``eig_a``, ``eig_b``:
+    ``np.linalg.eig`` of ``A`` and ``B`` if already known.
     """
-    la, Va = np.linalg.eig(A)
-    lb, Vb = np.linalg.eig(B)
+    la, Va = np.linalg.eig(A) if eig_a is None else eig_a
+    lb, Vb = np.linalg.eig(B) if eig_b is None else eig_b
     if not (np.isfinite(Va).all() and np.isfinite(Vb).all()):  # pragma: no cover
         return []
     rows, cols = linear_sum_assignment(np.abs(la[:, None] - lb[None, :]) ** 2)
@@ -630,8 +618,11 @@ class _SchurPreconditioner:
         self._matrix = scipy.sparse.csr_matrix(
             (np.concatenate(vals), (np.concatenate(ii), np.concatenate(jj))), shape=(size, size)
         ) if size else None
-        self.upper = self.rows * n + self.cols  # flat indices of (row, col) and (col, row)
-        self.lower = self.cols * n + self.rows
+        self.upper = (self.rows * n + self.cols).astype(np.int64)  # flat (row, col), (col, row)
+        self.lower = (self.cols * n + self.rows).astype(np.int64)
+        mat = self._matrix if size else scipy.sparse.csr_matrix((0, 0))
+        self.csr = (mat.indptr.astype(np.int64), mat.indices.astype(np.int64),
+                    np.ascontiguousarray(mat.data, dtype=np.float64))
 
     def __call__(self, v: np.ndarray) -> np.ndarray:
         return self._matrix @ v
@@ -646,86 +637,45 @@ def _lbfgs_orthogonal(
     Riemannian L-BFGS in the left trivialisation ``C -> C cay(Omega)``, ``Omega`` skew,
     coordinates its entries above the diagonal (in the order of ``pc.rows, pc.cols``). The
     Euclidean gradient in those coordinates is ``2 skew(B At^T - At^T B)``. ``pc`` is
-    the initial inverse Hessian, scaled by ``s^T y / y^T pc(y)`` of the newest pair.
+    the initial inverse Hessian, scaled by ``s^T y / y^T pc(y)`` of the newest pair
+    (two-loop recursion, ``memory`` pairs); backtracking Armijo line search along the
+    Cayley curve. ``B`` must be upper Hessenberg (the real Schur form of the second
+    operator), which halves the products with it. A run stops when the gradient norm is
+    below ``gtol``, after three decreases of at most ``ftol`` (relative), or when the line
+    search fails.
     Only ``At`` is carried (``C`` is not needed for the distance); returns
-    ``(At, phi, iterations)``.
+    ``(At, phi, iterations)``. The loop is compiled (:mod:`cabra_analysis._lbfgs`) and
+    runs without the GIL.
     """
-    n = At.shape[0]
-    upper, lower = pc.upper, pc.lower
+    B = np.ascontiguousarray(B, dtype=np.float64)
+    if np.any(np.tril(B, -2)):
+        raise ValueError("_lbfgs_orthogonal: B must be upper Hessenberg (a real Schur form)")
+    indptr, indices, data = pc.csr
+    At, phi, it = _lbfgs.lbfgs(
+        np.ascontiguousarray(At, dtype=np.float64), B, indptr, indices, data, pc.upper,
+        pc.lower, int(max_iter), int(memory), float(gtol), float(ftol),
+    )
+    return At, float(phi), int(it)
 
-    def state(At_: np.ndarray) -> tuple[float, np.ndarray]:
-        diff = At_ - B
-        G = B @ At_.T - At_.T @ B
-        return 0.5 * float(np.vdot(diff, diff)), np.take(G, upper) - np.take(G, lower)
 
-    def skew_from(v: np.ndarray) -> np.ndarray:
-        W = np.zeros(n * n)
-        W[upper] = v
-        W[lower] = -v
-        return W.reshape(n, n)
+class _UnitOperator:
+    """An operator scaled to unit Frobenius norm, with what every alignment it enters needs.
 
-    phi, g = state(At)
-    m = int(memory)
-    S = np.zeros((m, g.size))
-    Y = np.zeros((m, g.size))
-    rho = np.zeros(m)
-    n_hist = 0
-    head = 0  # next slot
-    it = 0
-    small = 0
-    for it in range(1, max_iter + 1):
-        gnorm = float(np.sqrt(g @ g))
-        if gnorm < gtol:
-            break
-        # two-loop recursion over the ring buffer, newest first
-        order = [(head - 1 - k) % m for k in range(n_hist)]
-        q = -g
-        alpha = np.empty(n_hist)
-        for k, slot in enumerate(order):
-            alpha[k] = rho[slot] * (S[slot] @ q)
-            q -= alpha[k] * Y[slot]
-        if n_hist:
-            last = order[0]
-            q = pc(q) * ((S[last] @ Y[last]) / (pc(Y[last]) @ Y[last]))
-        else:
-            q = pc(q)
-            q *= min(1.0, 0.5 / float(np.sqrt(q @ q)))
-        for k in range(n_hist - 1, -1, -1):
-            slot = order[k]
-            beta = rho[slot] * (Y[slot] @ q)
-            q += (alpha[k] - beta) * S[slot]
-        slope = float(g @ q)
-        if slope >= 0:  # lost descent: restart from preconditioned steepest descent
-            n_hist = 0
-            q = -pc(g)
-            q *= min(1.0, 0.5 / float(np.sqrt(q @ q)))
-            slope = float(g @ q)
-        step = 1.0
-        for _ in range(30):
-            R = _cayley(skew_from(step * q))
-            At_new = R.T @ At @ R
-            phi_new, g_new = state(At_new)
-            if phi_new <= phi + 1e-4 * step * slope:
-                break
-            step *= 0.5
-        else:
-            break
-        s_vec = step * q
-        y_vec = g_new - g
-        sy = float(s_vec @ y_vec)
-        if sy > 1e-20:
-            S[head], Y[head], rho[head] = s_vec, y_vec, 1.0 / sy
-            head = (head + 1) % m
-            n_hist = min(n_hist + 1, m)
-        decrease = phi - phi_new
-        At, g, phi = At_new, g_new, phi_new
-        if decrease <= ftol * max(phi, 1e-300) or decrease <= 1e-300:
-            small += 1
-            if small >= 3:
-                break
-        else:
-            small = 0
-    return At, phi, it
+    The eigendecomposition, the bases of :func:`_starts` and (on first use) the real
+    Schur form with its preconditioner depend on one operator only: :func:`compare`
+    computes them once per operator (in the thread that fitted it), not once per pair.
+    """
+
+    def __init__(self, M: np.ndarray):
+        self.M = M
+        self.eig = np.linalg.eig(M)
+        self.bases = _symmetric_bases(M)
+
+    @cached_property
+    def schur(self) -> tuple[np.ndarray, np.ndarray, _SchurPreconditioner]:
+        """``(T, Z, pc)``: ``M = Z T Z^T`` with ``T`` quasi-triangular; ``pc`` built on ``T``."""
+        T, Z = scipy.linalg.schur(self.M, output="real")
+        return T, Z, _SchurPreconditioner(T)
 
 
 _SMALL = 40  # operators up to this size: every start, both orientations
@@ -734,10 +684,11 @@ _LARGE = 120  # up to this size: probe and polish in both orientations, beyond i
 
 
 def _procrustes(
-    A: np.ndarray, B: np.ndarray, n_restarts: int | None = None, seed: int | None = 0,
-    max_iter: int = 300, probe_iter: int = 5,
+    A: np.ndarray | _UnitOperator, B: np.ndarray | _UnitOperator, n_restarts: int | None = None,
+    seed: int | None = 0, max_iter: int = 300, probe_iter: int = 5,
 ) -> float:
-    """``min_C ||A - C B C^T||_F`` over O(n) for unit-Frobenius ``A``, ``B``.
+    """``min_C ||A - C B C^T||_F`` over O(n) for unit-Frobenius ``A``, ``B`` (arrays or
+    :class:`_UnitOperator`).
 
     Works in the real Schur basis of the second operator with
     :class:`_SchurPreconditioner`. Starts: the two eigenvalue-matching starts of
@@ -755,9 +706,11 @@ def _procrustes(
       determinant component (the worse one only if within 25% in loss) runs up to
       ``max_iter`` more; in both orientations up to ``n = 120``, in one beyond.
     """
-    n = A.shape[0]
+    A = A if isinstance(A, _UnitOperator) else _UnitOperator(A)
+    B = B if isinstance(B, _UnitOperator) else _UnitOperator(B)
+    n = A.M.shape[0]
     if n == 1:
-        return float(abs(A[0, 0] - B[0, 0]))
+        return float(abs(A.M[0, 0] - B.M[0, 0]))
     n_polish = None if n <= _MEDIUM else 1
     d = _procrustes_oriented(A, B, n_restarts, seed, max_iter, probe_iter, n_polish)
     if n <= _SMALL or _MEDIUM < n <= _LARGE:
@@ -766,27 +719,26 @@ def _procrustes(
 
 
 def _procrustes_oriented(
-    A: np.ndarray, B: np.ndarray, n_restarts: int | None, seed: int | None,
+    uA: _UnitOperator, uB: _UnitOperator, n_restarts: int | None, seed: int | None,
     max_iter: int, probe_iter: int, n_polish: int | None = None,
 ) -> float:
     """The solver of :func:`_procrustes` in one orientation. ``n_polish``: how many starts
     of each determinant component are polished after the probe (``None``: every start
     runs to ``max_iter``, no probe)."""
+    A, B = uA.M, uB.M
     n = A.shape[0]
-    _, Z = scipy.linalg.schur(B, output="real")
-    Bz = Z.T @ B @ Z
-    pc = _SchurPreconditioner(Bz)
+    Bz, Z, pc = uB.schur  # B = Z Bz Z^T, Bz quasi-triangular
     if n_restarts is None:
         n_restarts = 4 if n <= 32 else 0
     starts = []
-    for C0 in _matching_starts(A, B):
+    for C0 in _matching_starts(A, B, uA.eig, uB.eig):
         C0 = C0 @ Z
         W = (C0.T @ A @ C0) * Bz
         k = int(np.argmin(W.sum(axis=0) + W.sum(axis=1) - 2.0 * np.diag(W)))
         C1 = C0.copy()
         C1[:, k] = -C1[:, k]  # the cheapest reflection: the other det component
         starts += [C0, C1]
-    starts += [C @ Z for C in _starts(A, B)]
+    starts += [C @ Z for C in _starts(A, B, uA.bases, uB.bases)]
     if n_restarts:
         rng = np.random.default_rng(seed)
         for _ in range(n_restarts):
@@ -873,19 +825,37 @@ def operator_distance(
     B = _as_operator(B, "B")
     if score_method == "wasserstein":
         return _wasserstein_eigs(np.linalg.eigvals(A), np.linalg.eigvals(B))
+    _check_same_size(A, B, score_method)
+    max_iter = check_int(max_iter, "max_iter", minimum=0)
+    # r x r products are too small to gain from BLAS threads, and threads that wait on
+    # each other slow thousands of them down badly when the cores are shared
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _aligned_score(_unit(A), _unit(B), score_method, n_restarts, seed, max_iter)
+
+
+def _check_same_size(A: np.ndarray, B: np.ndarray, score_method: str) -> None:
     if A.shape != B.shape:
         raise ValueError(
             f"score_method={score_method!r} needs operators of the same size, got "
             f"{A.shape} and {B.shape}; use a common rank or score_method='wasserstein'"
         )
-    na, nb = np.linalg.norm(A), np.linalg.norm(B)
-    if na == 0 or nb == 0:
+
+
+def _unit(A: np.ndarray) -> _UnitOperator:
+    """``A`` scaled to unit Frobenius norm, with its decompositions (one BLAS thread)."""
+    norm = np.linalg.norm(A)
+    if norm == 0:
         raise ValueError("operators must be non-zero to be scaled to unit Frobenius norm")
-    # r x r products are too small to gain from BLAS threads, and threads that wait on
-    # each other slow thousands of them down badly when the cores are shared
     with threadpool_limits(limits=1, user_api="blas"):
-        d = _procrustes(A / na, B / nb, n_restarts=n_restarts, seed=seed,
-                        max_iter=check_int(max_iter, "max_iter", minimum=0))
+        return _UnitOperator(A / norm)
+
+
+def _aligned_score(uA: _UnitOperator, uB: _UnitOperator, score_method: str,
+                   n_restarts: int | None, seed: int | None, max_iter: int) -> float:
+    """The "euclidean" or "angular" score of :func:`operator_distance` from unit operators."""
+    _check_same_size(uA.M, uB.M, score_method)
+    with threadpool_limits(limits=1, user_api="blas"):
+        d = _procrustes(uA, uB, n_restarts=n_restarts, seed=seed, max_iter=max_iter)
     if score_method == "angular":
         return float(np.arccos(np.clip(1.0 - 0.5 * d * d, -1.0, 1.0)))
     return d
@@ -1068,26 +1038,36 @@ def compare(
             score_method=score_method, seed=seed, options=dsa_metric_options,
         )
     else:
-        n_jobs = _n_jobs(n_jobs)
-        ops = _map_threads(
-            lambda arr: fit_operator(arr, n_delays, delay_interval, rank, None, lamb),
-            reduced, n_jobs, tqdm(total=len(reduced), desc="DSA: fitting operators",
-                                  disable=not progress, leave=False),
+        n_x = len(xs)
+        # pairs as indices into `reduced`: X with itself above the diagonal, or X with Y
+        pairs = ([(i, j) for i in range(n_x) for j in range(i + 1, n_x)] if ys is None
+                 else [(i, n_x + j) for i in range(n_x) for j in range(len(ys))])
+        max_iter = check_int(max_iter, "max_iter", minimum=0)
+
+        def fit(arr: np.ndarray):
+            op = fit_operator(arr, n_delays, delay_interval, rank, None, lamb)
+            if score_method == "wasserstein":
+                return op
+            return _unit(_as_operator(op, "operator"))  # decompositions once per operator
+
+        def score(a, b) -> float:
+            if score_method == "wasserstein":
+                return operator_distance(a, b, score_method)
+            return _aligned_score(a, b, score_method, n_restarts, seed, max_iter)
+
+        dists = _fit_and_align(
+            reduced, pairs, fit, score,
+            _n_jobs(n_jobs),
+            tqdm(total=len(reduced), desc="DSA: fitting operators", disable=not progress,
+                 leave=False),
+            tqdm(total=len(pairs), desc="DSA: comparing", disable=not progress, leave=False),
         )
-        ox = ops[:len(xs)]
-        oy = ox if ys is None else ops[len(xs):]
-        values = np.zeros((len(ox), len(oy)))
-        pairs = [(i, j) for i in range(len(ox)) for j in range(len(oy)) if ys is not None or j > i]
-        dists = _map_threads(
-            lambda ij: operator_distance(ox[ij[0]], oy[ij[1]], score_method,
-                                         n_restarts=n_restarts, seed=seed, max_iter=max_iter),
-            pairs, n_jobs, tqdm(total=len(pairs), desc="DSA: comparing", disable=not progress,
-                                leave=False),
-        )
+        values = np.zeros((n_x, n_x if ys is None else len(ys)))
         for (i, j), d in zip(pairs, dists):
-            values[i, j] = d
             if ys is None:
-                values[j, i] = d
+                values[i, j] = values[j, i] = d
+            else:
+                values[i, j - n_x] = d
     attrs = dict(method="dsa", backend=backend, cabra_version=cabra_version(), **params)
     if backend == "cabra":
         attrs.update(n_restarts=-1 if n_restarts is None else int(n_restarts), max_iter=int(max_iter),
@@ -1115,32 +1095,58 @@ def _n_jobs(n_jobs: int | None) -> int:
     return max(1, min(blas)) if blas else 1
 
 
-def _map_threads(fn, items: Sequence[Any], n_jobs: int, bar) -> list[Any]:
-    """``[fn(x) for x in items]`` on ``n_jobs`` threads, one BLAS thread each; in order.
+def _fit_and_align(systems: Sequence[np.ndarray], pairs: Sequence[tuple[int, int]], fit, distance,
+                   n_jobs: int, fit_bar, pair_bar) -> list[float]:
+    """Fit every system, then ``distance(op_i, op_j)`` for each pair ``(i, j)``; in order.
+
+    With ``n_jobs > 1`` fits and pairs share one pool of threads: the fits are queued first,
+    and a pair is queued as soon as its two operators exist, so no thread idles while the
+    last fits finish. (The heavy parts release the GIL: the eigendecomposition through
+    :mod:`cabra_analysis._lapack`, the alignment's loop compiled in
+    :mod:`cabra_analysis._lbfgs`.)
 
     Every item runs on one BLAS thread, also with ``n_jobs=1``: a fit computed with another BLAS
     thread count differs in its last bits, and the alignment's local search can then end in a
     different minimum (seen: 1e-3 apart), so the results would depend on ``n_jobs``.
     """
-    if n_jobs <= 1 or len(items) <= 1:
-        out = []
-        with threadpool_limits(limits=1, user_api="blas"):
-            for x in items:
-                out.append(fn(x))
-                bar.update()
-        bar.close()
-        return out
-    from concurrent.futures import ThreadPoolExecutor, as_completed
+    ops: list[Any] = [None] * len(systems)
+    out: dict[tuple[int, int], float] = {}
+    with threadpool_limits(limits=1, user_api="blas"):
+        if n_jobs <= 1:
+            for k, x in enumerate(systems):
+                ops[k] = fit(x)
+                fit_bar.update()
+            for i, j in pairs:
+                out[i, j] = distance(ops[i], ops[j])
+                pair_bar.update()
+        else:
+            from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
-    out: list[Any] = [None] * len(items)
-    # one BLAS thread per worker: more would oversubscribe the cores the workers share
-    with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(n_jobs) as pool:
-        futures = {pool.submit(fn, x): k for k, x in enumerate(items)}
-        for fut in as_completed(futures):
-            out[futures[fut]] = fut.result()
-            bar.update()
-    bar.close()
-    return out
+            waiting = list(pairs)  # pairs with an operator not yet fitted
+            with ThreadPoolExecutor(n_jobs) as pool:
+                try:
+                    pending = {pool.submit(fit, x): ("fit", k) for k, x in enumerate(systems)}
+                    while pending:
+                        done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                        for fut in done:
+                            kind, key = pending.pop(fut)
+                            if kind == "pair":
+                                out[key] = fut.result()
+                                pair_bar.update()
+                                continue
+                            ops[key] = fut.result()
+                            fit_bar.update()
+                            ready = [p for p in waiting
+                                     if ops[p[0]] is not None and ops[p[1]] is not None]
+                            waiting = [p for p in waiting if p not in ready]
+                            for i, j in ready:
+                                pending[pool.submit(distance, ops[i], ops[j])] = ("pair", (i, j))
+                except BaseException:
+                    pool.shutdown(wait=True, cancel_futures=True)
+                    raise
+    fit_bar.close()
+    pair_bar.close()
+    return [out[p] for p in pairs]
 
 
 def _dist_version(dist: str) -> str:

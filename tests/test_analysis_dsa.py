@@ -378,3 +378,63 @@ def test_eigh_top_is_scipy_evr_bit_for_bit():
     with pytest.raises(ValueError, match="1 <= k <= 40"):
         _lapack.eigh_top(G, 41)
 
+
+@pytest.mark.parametrize("n", [2, 3, 64, 65, 150])
+def test_cayley_kernel_is_the_cayley_transform_and_orthogonal(n):
+    """The compiled Cayley map (block inverse without pivoting) at the sizes of both paths,
+    also for large steps, where I - Omega/2 is far from the identity."""
+    from cabra_analysis import _lbfgs
+
+    rng = np.random.default_rng(n)
+    iu = np.triu_indices(n, 1)
+    upper = (iu[0] * n + iu[1]).astype(np.int64)
+    lower = (iu[1] * n + iu[0]).astype(np.int64)
+    for scale in (1e-3, 1.0, 30.0):
+        v = scale * rng.standard_normal(upper.size)
+        W = np.zeros((n, n))
+        W[iu] = v
+        W = W - W.T
+        R = _lbfgs._cayley(v, upper, lower, n)
+        expected = np.linalg.solve(np.eye(n) - W / 2, np.eye(n) + W / 2)
+        np.testing.assert_allclose(R, expected, atol=1e-12 * max(1.0, scale))
+        np.testing.assert_allclose(R.T @ R, np.eye(n), atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_lbfgs_kernel_moves_along_the_orbit_and_lowers_the_loss(seed):
+    """From At = C^T A C the run returns another orthogonal similarity of A (same singular
+    values) with the loss it reports, no higher than where it started."""
+    import scipy.linalg
+
+    rng = np.random.default_rng(seed)
+    n = 30
+    A = rng.standard_normal((n, n)) / n
+    B = rng.standard_normal((n, n)) / n
+    T, Z = scipy.linalg.schur(B, output="real")
+    pc = dsa._SchurPreconditioner(T)
+    C = random_orthogonal(rng, n, 1)
+    At0 = C.T @ A @ C
+    At, phi, it = dsa._lbfgs_orthogonal(At0, T, pc, 50)
+    assert 1 <= it <= 50
+    assert phi == pytest.approx(0.5 * np.linalg.norm(At - T) ** 2, rel=1e-12)
+    assert phi <= 0.5 * np.linalg.norm(At0 - T) ** 2
+    np.testing.assert_allclose(np.linalg.svd(At, compute_uv=False),
+                               np.linalg.svd(A, compute_uv=False), atol=1e-12)
+    with pytest.raises(ValueError, match="upper Hessenberg"):
+        dsa._lbfgs_orthogonal(At0, B, pc, 5)
+
+
+def test_compare_threads_rectangular_and_wasserstein():
+    """X against Y and the eigenvalue score through the shared pool: the same as in turn."""
+    xs = [trials(s, n_time=40) for s in SEEDS]
+    ys = [trials(s + 10, n_time=40) for s in SEEDS[:2]]
+    kw = dict(n_delays=4, rank=10, progress=False)
+    for score in ("euclidean", "wasserstein"):
+        one = dsa.compare(xs, ys, score_method=score, n_jobs=1, **kw)
+        three = dsa.compare(xs, ys, score_method=score, n_jobs=3, **kw)
+        assert one.shape == (3, 2) and np.array_equal(one.values, three.values)
+        for i in range(3):
+            for j in range(2):
+                assert one.values[i, j] == dsa.operator_distance(
+                    dsa.fit_operator(xs[i], 4, rank=10), dsa.fit_operator(ys[j], 4, rank=10), score)
+
