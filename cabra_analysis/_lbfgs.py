@@ -215,7 +215,7 @@ def _cayley(v, upper, lower, n):
 
 
 @_jit
-def lbfgs(At, B, indptr, indices, data, upper, lower, max_iter, memory, gtol, ftol):
+def lbfgs(At, B, indptr, indices, data, upper, lower, max_iter, memory, gtol, ftol, tol, window):
     """L-BFGS on ``phi(C) = ||C^T A C - B||^2 / 2`` from ``At = C^T A C``; see
     :func:`cabra_analysis.dsa._lbfgs_orthogonal`. ``B`` in real Schur form.
 
@@ -246,6 +246,8 @@ def lbfgs(At, B, indptr, indices, data, upper, lower, max_iter, memory, gtol, ft
 
     g = np.empty(k)
     phi = _state(At, B, U, sub, chars, ints, one_zero, upper, lower, g, Tt, P1, P2)
+    recent = np.empty(max(window, 1))  # recent[i % window]: the loss after iteration i
+    recent[0] = phi
     m = memory
     S = np.zeros((m, k))
     Y = np.zeros((m, k))
@@ -335,4 +337,8 @@ def lbfgs(At, B, indptr, indices, data, upper, lower, max_iter, memory, gtol, ft
                 break
         else:
             small = 0
+        # stalled: the loss fell by at most tol (relative) over the last `window` iterations
+        if it >= window and recent[it % window] - phi <= tol * phi:
+            break
+        recent[it % window] = phi
     return At, phi, it

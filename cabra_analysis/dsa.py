@@ -121,6 +121,7 @@ __all__ = [
 SCORE_METHODS = ("euclidean", "angular", "wasserstein")
 BACKENDS = ("cabra", "dsa-metric")
 DEFAULT_LAMB = 1e-8
+DEFAULT_TOL = 1e-7  # relative fall of the alignment's loss over 10 iterations that ends a run
 
 
 # --------------------------------------------------------------------------------------
@@ -630,7 +631,8 @@ class _SchurPreconditioner:
 
 def _lbfgs_orthogonal(
     At: np.ndarray, B: np.ndarray, pc: _SchurPreconditioner, max_iter: int = 1000,
-    memory: int = 10, gtol: float = 1e-10, ftol: float = 1e-13,
+    memory: int = 10, gtol: float = 1e-10, ftol: float = 1e-13, tol: float = 0.0,
+    window: int = 10,
 ) -> tuple[np.ndarray, float, int]:
     """Minimise ``phi(C) = ||C^T A C - B||_F^2 / 2`` over orthogonal ``C``, from ``At = C^T A C``.
 
@@ -641,8 +643,9 @@ def _lbfgs_orthogonal(
     (two-loop recursion, ``memory`` pairs); backtracking Armijo line search along the
     Cayley curve. ``B`` must be upper Hessenberg (the real Schur form of the second
     operator), which halves the products with it. A run stops when the gradient norm is
-    below ``gtol``, after three decreases of at most ``ftol`` (relative), or when the line
-    search fails.
+    below ``gtol``, after three decreases of at most ``ftol`` (relative), once the loss has
+    fallen by at most ``tol`` (relative) over the last ``window`` iterations, or when the
+    line search fails.
     Only ``At`` is carried (``C`` is not needed for the distance); returns
     ``(At, phi, iterations)``. The loop is compiled (:mod:`cabra_analysis._lbfgs`) and
     runs without the GIL.
@@ -653,7 +656,8 @@ def _lbfgs_orthogonal(
     indptr, indices, data = pc.csr
     At, phi, it = _lbfgs.lbfgs(
         np.ascontiguousarray(At, dtype=np.float64), B, indptr, indices, data, pc.upper,
-        pc.lower, int(max_iter), int(memory), float(gtol), float(ftol),
+        pc.lower, int(max_iter), int(memory), float(gtol), float(ftol), float(tol),
+        max(int(window), 1),
     )
     return At, float(phi), int(it)
 
@@ -685,7 +689,7 @@ _LARGE = 120  # up to this size: probe and polish in both orientations, beyond i
 
 def _procrustes(
     A: np.ndarray | _UnitOperator, B: np.ndarray | _UnitOperator, n_restarts: int | None = None,
-    seed: int | None = 0, max_iter: int = 300, probe_iter: int = 5,
+    seed: int | None = 0, max_iter: int = 300, probe_iter: int = 5, tol: float = 0.0,
 ) -> float:
     """``min_C ||A - C B C^T||_F`` over O(n) for unit-Frobenius ``A``, ``B`` (arrays or
     :class:`_UnitOperator`).
@@ -705,6 +709,9 @@ def _procrustes(
     - larger: every start gets ``probe_iter`` iterations and the best of each
       determinant component (the worse one only if within 25% in loss) runs up to
       ``max_iter`` more; in both orientations up to ``n = 120``, in one beyond.
+
+    Every run that may go to ``max_iter`` also stops once its loss has fallen by at most
+    ``tol`` (relative) over its last 10 iterations.
     """
     A = A if isinstance(A, _UnitOperator) else _UnitOperator(A)
     B = B if isinstance(B, _UnitOperator) else _UnitOperator(B)
@@ -712,15 +719,16 @@ def _procrustes(
     if n == 1:
         return float(abs(A.M[0, 0] - B.M[0, 0]))
     n_polish = None if n <= _MEDIUM else 1
-    d = _procrustes_oriented(A, B, n_restarts, seed, max_iter, probe_iter, n_polish)
+    d = _procrustes_oriented(A, B, n_restarts, seed, max_iter, probe_iter, n_polish, tol)
     if n <= _SMALL or _MEDIUM < n <= _LARGE:
-        d = min(d, _procrustes_oriented(B, A, n_restarts, seed, max_iter, probe_iter, n_polish))
+        d = min(d, _procrustes_oriented(B, A, n_restarts, seed, max_iter, probe_iter, n_polish,
+                                        tol))
     return d
 
 
 def _procrustes_oriented(
     uA: _UnitOperator, uB: _UnitOperator, n_restarts: int | None, seed: int | None,
-    max_iter: int, probe_iter: int, n_polish: int | None = None,
+    max_iter: int, probe_iter: int, n_polish: int | None = None, tol: float = 0.0,
 ) -> float:
     """The solver of :func:`_procrustes` in one orientation. ``n_polish``: how many starts
     of each determinant component are polished after the probe (``None``: every start
@@ -746,7 +754,7 @@ def _procrustes_oriented(
             starts.append(q * np.sign(np.diag(r)))
     pool = [(float(np.sign(np.linalg.det(C))), C.T @ A @ C) for C in starts]
     if n_polish is None:  # every start to convergence
-        return min(float(np.sqrt(2.0 * _lbfgs_orthogonal(At, Bz, pc, max_iter)[1]))
+        return min(float(np.sqrt(2.0 * _lbfgs_orthogonal(At, Bz, pc, max_iter, tol=tol)[1]))
                    for _, At in pool)
     # probe every start briefly; polish the best of each determinant component (the
     # other component only if it is close)
@@ -757,7 +765,7 @@ def _procrustes_oriented(
     for sign in (1.0, -1.0):
         survivors += [item for item in pool if item[1] == sign][:n_polish]
     finals = [
-        _lbfgs_orthogonal(At, Bz, pc, max_iter)[1]
+        _lbfgs_orthogonal(At, Bz, pc, max_iter, tol=tol)[1]
         for phi, _, At in survivors if phi <= 1.25 * pool[0][0] + 1e-12
     ]
     return float(np.sqrt(2.0 * min(finals)))
@@ -785,7 +793,7 @@ def _as_operator(A: Any, name: str) -> np.ndarray:
 
 def operator_distance(
     A: Any, B: Any, score_method: str = "euclidean", *, n_restarts: int | None = None,
-    seed: int | None = 0, max_iter: int = 300,
+    seed: int | None = 0, max_iter: int = 300, tol: float = DEFAULT_TOL,
 ) -> float:
     """DSA score between two operators (``HavokOperator`` or square matrices).
 
@@ -803,8 +811,12 @@ def operator_distance(
     max_iter : int, default 300
         L-BFGS iterations of each polished run (for operators larger than 80, after 5
         iterations from each of the 12 closed-form starts; up to 80, every start is
-        polished). A run stops earlier once its loss no longer decreases. More
-        iterations can only lower the distance.
+        polished). More iterations can only lower the distance.
+    tol : float, default 1e-7
+        A polished run also stops once its loss has fallen by at most ``tol`` (relative)
+        over its last 10 iterations (converged: on the paper's sizes this saves a few
+        percent of the iterations and changes distances by < 1e-7 of themselves). ``0``:
+        run to ``max_iter`` unless the loss stops decreasing altogether.
 
     Returns
     -------
@@ -827,10 +839,22 @@ def operator_distance(
         return _wasserstein_eigs(np.linalg.eigvals(A), np.linalg.eigvals(B))
     _check_same_size(A, B, score_method)
     max_iter = check_int(max_iter, "max_iter", minimum=0)
+    tol = _check_tol(tol)
     # r x r products are too small to gain from BLAS threads, and threads that wait on
     # each other slow thousands of them down badly when the cores are shared
     with threadpool_limits(limits=1, user_api="blas"):
-        return _aligned_score(_unit(A), _unit(B), score_method, n_restarts, seed, max_iter)
+        return _aligned_score(_unit(A), _unit(B), score_method, n_restarts, seed, max_iter,
+                              tol)
+
+
+def _check_tol(tol: float) -> float:
+    try:
+        tol = float(tol)
+    except (TypeError, ValueError):
+        raise ValueError(f"tol: expected a finite float >= 0, got {tol!r}") from None
+    if not (np.isfinite(tol) and tol >= 0):
+        raise ValueError(f"tol: expected a finite float >= 0, got {tol!r}")
+    return tol
 
 
 def _check_same_size(A: np.ndarray, B: np.ndarray, score_method: str) -> None:
@@ -851,11 +875,12 @@ def _unit(A: np.ndarray) -> _UnitOperator:
 
 
 def _aligned_score(uA: _UnitOperator, uB: _UnitOperator, score_method: str,
-                   n_restarts: int | None, seed: int | None, max_iter: int) -> float:
+                   n_restarts: int | None, seed: int | None, max_iter: int,
+                   tol: float) -> float:
     """The "euclidean" or "angular" score of :func:`operator_distance` from unit operators."""
     _check_same_size(uA.M, uB.M, score_method)
     with threadpool_limits(limits=1, user_api="blas"):
-        d = _procrustes(uA, uB, n_restarts=n_restarts, seed=seed, max_iter=max_iter)
+        d = _procrustes(uA, uB, n_restarts=n_restarts, seed=seed, max_iter=max_iter, tol=tol)
     if score_method == "angular":
         return float(np.arccos(np.clip(1.0 - 0.5 * d * d, -1.0, 1.0)))
     return d
@@ -933,6 +958,7 @@ def compare(
     feature_dim: str = dims.UNIT,
     n_restarts: int | None = None,
     max_iter: int = 300,
+    tol: float = DEFAULT_TOL,
     seed: int | None = 0,
     progress: bool = True,
     n_jobs: int | None = None,
@@ -967,6 +993,8 @@ def compare(
         Extra random starts of our Procrustes solver (see :func:`operator_distance`).
     max_iter : int, default 300
         Final L-BFGS iterations of our Procrustes solver (see :func:`operator_distance`).
+    tol : float, default 1e-7
+        Convergence tolerance of those runs (see :func:`operator_distance`).
     seed : int or None, default 0
         Seeds the random starts (and dsa-metric's torch RNG).
     progress : bool, default True
@@ -1043,6 +1071,7 @@ def compare(
         pairs = ([(i, j) for i in range(n_x) for j in range(i + 1, n_x)] if ys is None
                  else [(i, n_x + j) for i in range(n_x) for j in range(len(ys))])
         max_iter = check_int(max_iter, "max_iter", minimum=0)
+        tol = _check_tol(tol)
 
         def fit(arr: np.ndarray):
             op = fit_operator(arr, n_delays, delay_interval, rank, None, lamb)
@@ -1053,7 +1082,7 @@ def compare(
         def score(a, b) -> float:
             if score_method == "wasserstein":
                 return operator_distance(a, b, score_method)
-            return _aligned_score(a, b, score_method, n_restarts, seed, max_iter)
+            return _aligned_score(a, b, score_method, n_restarts, seed, max_iter, tol)
 
         dists = _fit_and_align(
             reduced, pairs, fit, score,
@@ -1071,7 +1100,7 @@ def compare(
     attrs = dict(method="dsa", backend=backend, cabra_version=cabra_version(), **params)
     if backend == "cabra":
         attrs.update(n_restarts=-1 if n_restarts is None else int(n_restarts), max_iter=int(max_iter),
-                     seed=-1 if seed is None else int(seed))
+                     tol=float(tol), seed=-1 if seed is None else int(seed))
     else:
         attrs.update(seed=-1 if seed is None else int(seed))
         import DSA as _dsa_pkg  # already imported by the backend

@@ -438,3 +438,22 @@ def test_compare_threads_rectangular_and_wasserstein():
                 assert one.values[i, j] == dsa.operator_distance(
                     dsa.fit_operator(xs[i], 4, rank=10), dsa.fit_operator(ys[j], 4, rank=10), score)
 
+
+def test_tolerance_only_stops_converged_runs_earlier():
+    """A run's loss never rises, so stopping it earlier (larger tol) can only raise the
+    distance; the default tol stops runs that have converged, at no visible cost."""
+    A = dsa.fit_operator(trials(0), n_delays=20, rank=90).A_v
+    B = dsa.fit_operator(trials(2), n_delays=20, rank=90).A_v
+    full = dsa.operator_distance(A, B, tol=0.0)
+    default = dsa.operator_distance(A, B)
+    loose = dsa.operator_distance(A, B, tol=1e-2)
+    assert loose >= default >= full - 1e-12
+    assert default - full <= 1e-6 * full
+    assert loose > full  # 1e-2 over 10 iterations stops long before convergence
+    small = dsa.operator_distance(A[:30, :30], B[:30, :30], tol=0.0)  # every start polished
+    assert dsa.operator_distance(A[:30, :30], B[:30, :30], tol=1e-2) >= small
+    for bad in (-1e-3, float("nan"), "x"):
+        with pytest.raises(ValueError, match="tol"):
+            dsa.operator_distance(A, B, tol=bad)
+    D = dsa.compare([trials(0), trials(1)], n_delays=3, rank=6, tol=1e-5, progress=False)
+    assert D.attrs["tol"] == 1e-5
