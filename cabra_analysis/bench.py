@@ -188,6 +188,9 @@ def _time_rank_overlap(cfg: dict, seed: int) -> dict:
 def main(argv: list[str] | None = None) -> dict:
     """Command line: ``python -m cabra_analysis.bench [--quick] [--threads 2] [--seed 0]``.
 
+    dsa-metric's side takes minutes: ``--save-dsa-metric PATH`` keeps its report, and
+    ``--dsa-metric-from PATH`` compares a later run of ours with it without rerunning it.
+
     Parameters
     ----------
     argv : list of str, optional
@@ -210,7 +213,14 @@ def main(argv: list[str] | None = None) -> dict:
                         help="BLAS/torch threads per backend (default: 2, or 1 with --quick)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--skip-dsa-metric", action="store_true", help="time ours only")
+    parser.add_argument("--save-dsa-metric", metavar="PATH", default=None,
+                        help="write dsa-metric's report (times, distances) to PATH as JSON")
+    parser.add_argument("--dsa-metric-from", metavar="PATH", default=None,
+                        help="read dsa-metric's report from PATH (written by --save-dsa-metric "
+                             "with the same sizes, seed and threads) instead of running it")
     args = parser.parse_args(argv)
+    if args.dsa_metric_from and (args.skip_dsa_metric or args.save_dsa_metric):
+        parser.error("--dsa-metric-from excludes --skip-dsa-metric and --save-dsa-metric")
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     cfg = config(args.quick)
     if args.threads is None:
@@ -224,8 +234,19 @@ def main(argv: list[str] | None = None) -> dict:
     except OSError:  # pragma: no cover
         pass
     results = {"cabra": run_backend("cabra", args.quick, args.seed, args.threads)}
-    if not args.skip_dsa_metric:
+    setup = dict(quick=args.quick, seed=args.seed, threads=args.threads)
+    if args.dsa_metric_from:
+        saved = json.loads(Path(args.dsa_metric_from).read_text())
+        if saved.get("setup") != setup:
+            raise SystemExit(f"{args.dsa_metric_from} was written for {saved.get('setup')}, "
+                             f"this run is {setup}")
+        results["dsa-metric"] = saved["report"]
+        log.info("dsa-metric: read from %s (not run)", args.dsa_metric_from)
+    elif not args.skip_dsa_metric:
         results["dsa-metric"] = run_backend("dsa-metric", args.quick, args.seed, args.threads)
+        if args.save_dsa_metric:
+            Path(args.save_dsa_metric).write_text(json.dumps(
+                dict(setup=setup, report=results["dsa-metric"])))
     for name, r in results.items():
         log.info("%-10s  %8.2f s   peak RSS %7.0f MB (%4.0f MB after imports and data)   "
                  "rotated copy: %.2e (%.1f s)", name, r["seconds"], r["maxrss_mb"],
