@@ -99,6 +99,8 @@ class StudentConfig:
     hand: float = 1.0
     beta_z: float = 0.3
     kl_z_over: str = "trial"  # "trial": CompILE's per-trial KL_z; "batch": KL_z of the batch's code usage
+    entropy_z: float = 0.0  # weight of each trial's code entropy (not in the paper; with kl_z_over="batch",
+    #                         the two make an information-maximisation objective: decided, evenly used codes)
     beta_b: float = 0.1
     diayn: float = 1.0
     rate: float = 1e-3
@@ -557,10 +559,13 @@ class Student(nn.Module):
             "excitation": cfg.excitation * (dec.excitation - batch.excitation).abs().sum(-1).mean(),
             "task": cfg.task * F.cross_entropy(enc.task_logits, batch.task_index),
         }
+        entropy = code_entropy(enc.code_logits, cfg.phase_split)
+        if cfg.entropy_z:
+            parts["entropy_z"] = cfg.entropy_z * entropy
         total = sum(parts.values())
         out = {k: float(v.detach()) for k, v in parts.items()}
         out["hand_l1"] = float(hand.detach())
-        out["code_entropy"] = float(code_entropy(enc.code_logits.detach(), cfg.phase_split))
+        out["code_entropy"] = float(entropy.detach())
         return total, out
 
 

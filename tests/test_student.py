@@ -229,6 +229,27 @@ def test_a_few_steps_reduce_the_loss(batch):
     assert np.mean(losses[-3:]) < 0.9 * np.mean(losses[:3]), losses
 
 
+def test_code_entropy_weight_adds_the_trials_entropy(batch):
+    from cabra_models.segmentation import code_entropy
+
+    plain = _student()
+    decided = _student(StudentConfig(n_hidden=16, n_codes=4, entropy_z=0.7, kl_z_over="batch"))
+    decided.load_state_dict(plain.state_dict())
+    g = lambda: torch.Generator().manual_seed(3)  # noqa: E731
+    enc, dec = plain(batch, generator=g())
+    loss_plain, parts_plain = plain.loss(batch, enc, dec)
+    enc2, dec2 = decided(batch, generator=g())
+    loss, parts = decided.loss(batch, enc2, dec2)
+    entropy = code_entropy(enc2.code_logits, True)
+    assert "entropy_z" not in parts_plain
+    assert parts["entropy_z"] == pytest.approx(0.7 * float(entropy), rel=1e-6)
+    assert parts["code_entropy"] == pytest.approx(float(entropy), rel=1e-6) == parts_plain["code_entropy"]
+    # its gradient on the code logits lowers the entropy
+    (grad,) = torch.autograd.grad(0.7 * entropy, enc2.code_logits)
+    stepped = enc2.code_logits.detach() - 10.0 * grad
+    assert float(code_entropy(stepped, True)) < float(entropy) - 1e-4
+
+
 def _data(demos):
     return {"train": demos, "heldout": _demos(n=4, seed=1)}
 
