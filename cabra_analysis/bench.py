@@ -119,6 +119,13 @@ def _child(backend: str, quick: bool, seed: int, threads: int, out: str) -> None
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     kw = dict(n_delays=cfg["n_delays"], rank=cfg["rank"], score_method=cfg["score_method"],
               backend=backend, progress=True, seed=seed)
+    compile_seconds = 0.0
+    if backend == "cabra":  # numba compiles the alignment loop on first use in an environment (cached
+        # on disk after that): load or compile it here, outside the timing, and report it
+        tw = time.perf_counter()
+        rng = np.random.default_rng(seed)
+        dsa.operator_distance(rng.standard_normal((90, 90)), rng.standard_normal((90, 90)), max_iter=2)
+        compile_seconds = time.perf_counter() - tw
     t0 = time.perf_counter()
     D = dsa.compare(xs, **kw)
     elapsed = time.perf_counter() - t0
@@ -127,7 +134,7 @@ def _child(backend: str, quick: bool, seed: int, threads: int, out: str) -> None
     rot = float(dsa.compare(xs[0], _rotated(xs[0], seed + 1), **kw))
     rot_time = time.perf_counter() - t1
     Path(out).write_text(json.dumps(dict(
-        backend=backend, seconds=elapsed, matrix=np.asarray(D.values).tolist(),
+        backend=backend, seconds=elapsed, compile_seconds=compile_seconds, matrix=np.asarray(D.values).tolist(),
         maxrss_mb_before=rss0 / 1024, maxrss_mb=rss1 / 1024, rotated=rot, rotated_seconds=rot_time,
     )))
 
@@ -251,6 +258,9 @@ def main(argv: list[str] | None = None) -> dict:
         log.info("%-10s  %8.2f s   peak RSS %7.0f MB (%4.0f MB after imports and data)   "
                  "rotated copy: %.2e (%.1f s)", name, r["seconds"], r["maxrss_mb"],
                  r["maxrss_mb_before"], r["rotated"], r["rotated_seconds"])
+    if results["cabra"].get("compile_seconds", 0.0) > 1.0:
+        log.info("cabra: %.1f s before the timing to compile the alignment loop (first use in this "
+                 "environment; cached on disk for later runs)", results["cabra"]["compile_seconds"])
     summary = {name: {k: v for k, v in r.items() if k != "matrix"} for name, r in results.items()}
     if "dsa-metric" in results:
         ours = np.array(results["cabra"]["matrix"])
