@@ -617,9 +617,11 @@ def evaluate_student(student: Student, demos: Mapping, *, record: bool = False) 
 
     Returns
     -------
-    dict with ``tasks`` (per task: ``hand_l1`` in m, the majority ``code_pair`` (ext, ret), the
-    fraction of trials that chose it, the mean boundary step minus the midpoint), ``mean`` and
-    ``worst`` hand L1, and ``distinct_ext_codes`` (how many different extension codes the tasks use).
+    dict with ``tasks`` (per task: ``hand_l1`` in m, the majority ``code_pair`` (ext, ret) and the
+    fraction of trials that chose it, ``code_agreement``; the majority extension and retraction codes
+    on their own, ``ext_code``/``ret_code``, with ``ext_agreement``/``ret_agreement``; the mean
+    boundary step minus the midpoint), ``mean`` and ``worst`` hand L1, and ``distinct_ext_codes``
+    (how many different majority extension codes the tasks use).
 
     Example
     -------
@@ -650,13 +652,16 @@ def evaluate_student(student: Student, demos: Mapping, *, record: bool = False) 
     student.train(was)
     tasks = {}
     for k in sorted(err):
+        n = len(pairs[k])
         (pair, count), = Counter(pairs[k]).most_common(1)
-        tasks[FULL_TASKS[k]] = {"hand_l1": float(np.mean(err[k])), "code_pair": pair,
-                                "code_agreement": count / len(pairs[k]),
-                                "boundary_shift": float(np.mean(shift[k]))}
+        (ext, n_ext), = Counter(p[0] for p in pairs[k]).most_common(1)
+        (ret, n_ret), = Counter(p[1] for p in pairs[k]).most_common(1)
+        tasks[FULL_TASKS[k]] = {"hand_l1": float(np.mean(err[k])), "code_pair": pair, "code_agreement": count / n,
+                                "ext_code": ext, "ext_agreement": n_ext / n, "ret_code": ret,
+                                "ret_agreement": n_ret / n, "boundary_shift": float(np.mean(shift[k]))}
     l1 = [v["hand_l1"] for v in tasks.values()]
     out = {"tasks": tasks, "mean": float(np.mean(l1)), "worst": float(np.max(l1)),
-           "distinct_ext_codes": len({v["code_pair"][0] for v in tasks.values()})}
+           "distinct_ext_codes": len({v["ext_code"] for v in tasks.values()})}
     if record:
         out["rollouts"] = rollouts
     return out

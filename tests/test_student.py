@@ -242,12 +242,13 @@ def test_code_entropy_weight_adds_the_trials_entropy(batch):
     loss, parts = decided.loss(batch, enc2, dec2)
     entropy = code_entropy(enc2.code_logits, True)
     assert "entropy_z" not in parts_plain
-    assert parts["entropy_z"] == pytest.approx(0.7 * float(entropy), rel=1e-6)
-    assert parts["code_entropy"] == pytest.approx(float(entropy), rel=1e-6) == parts_plain["code_entropy"]
+    value = float(entropy.detach())
+    assert parts["entropy_z"] == pytest.approx(0.7 * value, rel=1e-6)
+    assert parts["code_entropy"] == pytest.approx(value, rel=1e-6) == parts_plain["code_entropy"]
     # its gradient on the code logits lowers the entropy
     (grad,) = torch.autograd.grad(0.7 * entropy, enc2.code_logits)
     stepped = enc2.code_logits.detach() - 10.0 * grad
-    assert float(code_entropy(stepped, True)) < float(entropy) - 1e-4
+    assert float(code_entropy(stepped, True)) < value - 1e-4
 
 
 def _data(demos):
@@ -313,7 +314,31 @@ def test_evaluation_and_forced_codes_agree_at_the_natural_pair(demos):
     assert set(ev["tasks"]) == {"FullReach", "FullCircleClk"}
     for v in ev["tasks"].values():
         assert v["code_pair"] == (1, 3) and v["code_agreement"] == 1.0
+        assert (v["ext_code"], v["ret_code"], v["ext_agreement"], v["ret_agreement"]) == (1, 3, 1.0, 1.0)
     assert ev["distinct_ext_codes"] == 1
+    # the per-segment counts, on a stub encoder whose extension code follows the sign of the
+    # trial's target x (code 0 above THRESHOLD, else 1) and whose retraction code is always 3
+    THRESHOLD = 0.1
+    real_encode = student.encode
+
+    def by_target(obs, excitation, **kw):
+        enc = real_encode(obs, excitation, **kw)
+        z = torch.zeros_like(enc.z)
+        z[:, 0, 0] = (obs[:, -1, 2] > THRESHOLD).to(z.dtype)
+        z[:, 0, 1] = 1 - z[:, 0, 0]
+        z[:, 1, 3] = 1
+        return type(enc)(**{**enc.__dict__, "z": z})
+
+    student.encode = by_target
+    split = evaluate_student(student, demos)
+    for task, v in split["tasks"].items():
+        positive = torch.cat([d.obs[:, -1, 2] > THRESHOLD for (t, _), d in demos.items() if t == task])
+        frac = float(positive.double().mean())
+        assert frac != 0.5, "the check needs a majority"
+        assert v["ext_code"] == (0 if frac > 0.5 else 1)
+        assert v["ext_agreement"] == pytest.approx(max(frac, 1 - frac))
+        assert v["ret_code"] == 3 and v["ret_agreement"] == 1.0
+    del student.encode
     table = forced_codes(student, demos)
     assert table.dims == ("task", EXT, RET) and table.shape == (2, 2, 2)
     assert table.coords[EXT].values.tolist() == [0, 1] and table.coords[RET].values.tolist() == [2, 3]
