@@ -487,8 +487,6 @@ def test_cli_flags_reach_the_configs(tmp_path, monkeypatch):
     assert m.residual_form == "accumulate" and m.use_adapters is False and m.diayn == 0.0 and m.n_hidden == 256
 
 
-@pytest.mark.skipif(not (__import__("cabra_models.shipped").shipped.STUDENT_DIR / "manifest.json").exists(),
-                    reason="no shipped student yet")
 def test_shipped_student_reproduces_its_shipped_evaluation():
     """The final student is trained on the shipped teacher, whose held-out demonstrations are
     deterministic (noise-free, 32 test directions, every delay)."""
