@@ -227,15 +227,19 @@ def kl_codes_uniform(logits: torch.Tensor, phase_split: bool = True, *, over: st
     """
     if over not in ("trial", "batch"):
         raise ValueError(f'over must be "trial" or "batch", got {over!r}')
+    total = logits.new_zeros(())
+    for lq in _valid_log_q(logits, phase_split):  # (B, K_valid)
+        if over == "batch":
+            lq = torch.logsumexp(lq, 0, keepdim=True) - math.log(lq.shape[0])  # log of the batch-mean q
+        total = total + (lq.exp() * lq).sum(-1).mean() + math.log(lq.shape[1])
+    return total
+
+
+def _valid_log_q(logits: torch.Tensor, phase_split: bool):
+    """Per segment, each trial's log code distribution over that segment's valid codes, (B, K_valid)."""
     B, M, K = logits.shape
     valid = phase_mask(K, M, phase_split)
-    total = logits.new_zeros(())
-    for m in range(M):
-        lq = torch.log_softmax(logits[:, m, valid[m]], -1)  # (B, K_valid)
-        if over == "batch":
-            lq = torch.logsumexp(lq, 0, keepdim=True) - math.log(B)  # log of the batch-mean q
-        total = total + (lq.exp() * lq).sum(-1).mean() + math.log(int(valid[m].sum()))
-    return total
+    return [torch.log_softmax(logits[:, m, valid[m]], -1) for m in range(M)]
 
 
 def code_entropy(logits: torch.Tensor, phase_split: bool = True) -> torch.Tensor:
@@ -248,13 +252,8 @@ def code_entropy(logits: torch.Tensor, phase_split: bool = True) -> torch.Tensor
     >>> round(code_entropy(torch.zeros(3, 2, 4)).item(), 4)  # log 2
     0.6931
     """
-    B, M, K = logits.shape
-    valid = phase_mask(K, M, phase_split)
-    total = logits.new_zeros(())
-    for m in range(M):
-        lq = torch.log_softmax(logits[:, m, valid[m]], -1)
-        total = total - (lq.exp() * lq).sum(-1).mean()
-    return total / M
+    segments = _valid_log_q(logits, phase_split)
+    return -sum((lq.exp() * lq).sum(-1).mean() for lq in segments) / len(segments)
 
 
 def kl_boundary(logits: torch.Tensor, log_prior: torch.Tensor) -> torch.Tensor:
