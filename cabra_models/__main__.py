@@ -161,9 +161,8 @@ def _print_student(ev: dict) -> None:
           f"{'ext code':>9} {'ext agr.':>9} {'ret code':>9} {'ret agr.':>9} {'boundary - mid':>15}")
     for task, v in ev["tasks"].items():
         pair = f"({v['code_pair'][0]}, {v['code_pair'][1]})"
-        ext = (f"{v['ext_code']:>9} {v['ext_agreement']:>9.2f} {v['ret_code']:>9} {v['ret_agreement']:>9.2f}"
-               if "ext_code" in v else f"{'':>39}")  # evaluations stored before the split have pairs only
-        print(f"{task:<16} {v['hand_l1']:>12.4f} {pair:>16} {v['code_agreement']:>10.2f} {ext} "
+        print(f"{task:<16} {v['hand_l1']:>12.4f} {pair:>16} {v['code_agreement']:>10.2f} "
+              f"{v['ext_code']:>9} {v['ext_agreement']:>9.2f} {v['ret_code']:>9} {v['ret_agreement']:>9.2f} "
               f"{v['boundary_shift']:>15.1f}")
     print(f"{'mean':<16} {ev['mean']:>12.4f}")
     print(f"{'worst':<16} {ev['worst']:>12.4f}   distinct extension codes: {ev['distinct_ext_codes']}")
