@@ -840,11 +840,9 @@ def operator_distance(
     _check_same_size(A, B, score_method)
     max_iter = check_int(max_iter, "max_iter", minimum=0)
     tol = _check_tol(tol)
-    # r x r products are too small to gain from BLAS threads, and threads that wait on
-    # each other slow thousands of them down badly when the cores are shared
-    with threadpool_limits(limits=1, user_api="blas"):
-        return _aligned_score(_unit(A), _unit(B), score_method, n_restarts, seed, max_iter,
-                              tol)
+    # both run on one BLAS thread: r x r products are too small to gain from more, and
+    # threads that wait on each other slow thousands of them down badly on shared cores
+    return _aligned_score(_unit(A), _unit(B), score_method, n_restarts, seed, max_iter, tol)
 
 
 def _check_tol(tol: float) -> float:
