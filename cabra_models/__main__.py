@@ -29,10 +29,21 @@ from cabra_models.train import TrainConfig
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 
 
+def _argument_type(parse):
+    """A field's ``metadata["parse"]`` as an argparse type that shows the parser's own error message."""
+    def convert(text: str):
+        try:
+            return parse(text)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err)) from err
+    return convert
+
+
 def _add_dataclass_flags(parser: argparse.ArgumentParser, cls) -> None:
     for f in dataclasses.fields(cls):
-        parser.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=None,
-                            help=f"default {f.default}")
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        kind = _argument_type(f.metadata["parse"]) if "parse" in f.metadata else type(default)
+        parser.add_argument(f"--{f.name.replace('_', '-')}", type=kind, default=None, help=f"default {default}")
 
 
 def _print_table(ev: dict[str, dict[str, float]]) -> None:
@@ -75,16 +86,17 @@ def main(argv: list[str] | None = None) -> int:
         from cabra_models.train import NonFiniteLoss, train_teacher
 
         try:
-            overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig)
+            schedule = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig)
                          if getattr(args, f.name) is not None}
-            config = None
-            if args.resume and overrides:  # change the stored schedule of the run being resumed
+            if args.resume and schedule:  # change the stored schedule of the run being resumed
                 from cabra_models.checkpoint import load_checkpoint
 
                 stored = load_checkpoint(args.out / "checkpoint.pt", kind="teacher")["train_config"]
-                config = TrainConfig(**{**stored, **overrides})
-            elif not args.resume:
-                config = TrainConfig(**overrides)
+                schedule = {**stored, **schedule}
+            try:
+                config = TrainConfig(**schedule) if schedule or not args.resume else None
+            except ValueError as err:  # an inconsistent schedule, e.g. task_weights with curriculum
+                parser.error(str(err))
             train_teacher(args.out, train_config=config, resume=args.resume,
                           progress=not args.quiet, stop_after=args.stop_after)
         except NonFiniteLoss as err:

@@ -22,13 +22,33 @@ from cabra_models.checkpoint import load_checkpoint, load_weights, save_checkpoi
 from cabra_models.tasks import TASK_NAMES, eval_batches, sample_training_batch
 from cabra_models.teacher import Teacher, TeacherConfig, hand_l1
 
-__all__ = ["NonFiniteLoss", "TrainConfig", "evaluate_teacher", "train_teacher"]
+__all__ = ["NonFiniteLoss", "TrainConfig", "evaluate_teacher", "parse_task_weights", "train_teacher"]
 
 log = logging.getLogger(__name__)
 
 
 class NonFiniteLoss(RuntimeError):
     """Training stopped because a loss or gradient turned NaN/inf; the last good checkpoint is kept."""
+
+
+def parse_task_weights(text: str) -> dict[str, float]:
+    """``"Figure8=1,Figure8Inv=1"`` -> ``{"Figure8": 1.0, "Figure8Inv": 1.0}``; ``"uniform"`` -> ``{}``.
+
+    The command line's form of :attr:`TrainConfig.task_weights`; names are checked there.
+    """
+    if text.strip().lower() in ("", "uniform"):
+        return {}
+    weights = {}
+    for item in text.split(","):
+        name, sep, value = item.partition("=")
+        try:
+            weights[name.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep:
+            raise ValueError(f"task weights are TASK=WEIGHT pairs separated by commas (or 'uniform'), "
+                             f"got {item!r} in {text!r}")
+    return weights
 
 
 @dataclass
@@ -48,7 +68,26 @@ class TrainConfig:
     #: 0 samples tasks uniformly; c in (0, 1] mixes in sampling in proportion to each task's last
     #: held-out hand L1: p_k = (1 - c) / 10 + c * L1_k / sum(L1)
     curriculum: float = 0.0
+    #: fixed task sampling weights, {task: weight} (tasks left out get 0); {} samples uniformly.
+    #: A phase on a few tasks only, e.g. {"Figure8": 1, "Figure8Inv": 1}; excludes ``curriculum``
+    task_weights: dict[str, float] = field(default_factory=dict, metadata={"parse": parse_task_weights})
+    #: batches (each one task, drawn independently) whose gradients add up in one optimizer step
+    tasks_per_step: int = 1
     checkpoint_every: int = 100
+
+    def __post_init__(self):
+        if self.tasks_per_step < 1:
+            raise ValueError(f"tasks_per_step must be at least 1, got {self.tasks_per_step}")
+        unknown = sorted(set(self.task_weights) - set(TASK_NAMES))
+        if unknown:
+            raise ValueError(f"task_weights names unknown task(s) {unknown}; the tasks are {list(TASK_NAMES)}")
+        w = list(self.task_weights.values())
+        if w and (not all(math.isfinite(v) and v >= 0 for v in w) or sum(w) <= 0):
+            raise ValueError(f"task_weights must be non-negative and finite with a positive sum, "
+                             f"got {self.task_weights}")
+        if w and self.curriculum > 0:
+            raise ValueError(f"task_weights ({self.task_weights}) and curriculum ({self.curriculum}) both set "
+                             f"the task sampling; give one")
 
     def lr_at(self, it: int) -> float:
         if it < self.warm_iterations:
@@ -58,8 +97,10 @@ class TrainConfig:
         return self.lr_final + 0.5 * (self.lr - self.lr_final) * (1 + math.cos(math.pi * frac))
 
 
-def _iteration_seed(seed: int, it: int) -> int:
-    return int(np.random.SeedSequence([seed, it]).generate_state(1)[0])
+def _iteration_seed(seed: int, it: int, j: int = 0) -> int:
+    """Seed of batch ``j`` of iteration ``it`` (``j = 0`` keeps the seeds of one-batch runs)."""
+    key = [seed, it] if j == 0 else [seed, it, j]
+    return int(np.random.SeedSequence(key).generate_state(1)[0])
 
 
 @torch.no_grad()
@@ -80,7 +121,10 @@ def evaluate_teacher(teacher: Teacher, tasks=TASK_NAMES, seed: int = 1234) -> di
 
 
 def _task_weights(cfg: TrainConfig, history: dict[str, Any]) -> list[float] | None:
-    """Task sampling weights of the curriculum, from the last held-out evaluation (None: uniform)."""
+    """Task sampling weights: the fixed ``task_weights``, else the curriculum's from the last held-out
+    evaluation (None: uniform)."""
+    if cfg.task_weights:
+        return [float(cfg.task_weights.get(t, 0.0)) for t in TASK_NAMES]
     if cfg.curriculum <= 0 or not history["eval"]:
         return None
     err = np.array([history["eval"][-1]["tasks"][t]["whole"] for t in TASK_NAMES])
@@ -146,25 +190,29 @@ def train_teacher(out_dir: str | Path, model_config: TeacherConfig | None = None
                desc="teacher", dynamic_ncols=True)
     running, t0 = [], time.perf_counter()
     for it in bar:
-        seed = _iteration_seed(cfg.seed, it)
-        batch = sample_training_batch(seed, batch_size=cfg.batch_size, task_weights=_task_weights(cfg, history))
+        seeds = [_iteration_seed(cfg.seed, it, j) for j in range(cfg.tasks_per_step)]
+        batches = [sample_training_batch(s, batch_size=cfg.batch_size, task_weights=_task_weights(cfg, history))
+                   for s in seeds]
         for group in optimizer.param_groups:
             group["lr"] = cfg.lr_at(it)
+        optimizer.zero_grad(set_to_none=True)
+        value, hand = 0.0, 0.0
         try:
-            out = teacher.rollout(batch, generator=torch.Generator().manual_seed(seed))
-            loss, parts = teacher.loss(out, batch.target)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            for seed, batch in zip(seeds, batches):  # gradients of the step's batches add up
+                out = teacher.rollout(batch, generator=torch.Generator().manual_seed(seed))
+                loss, parts = teacher.loss(out, batch.target)
+                (loss / len(batches)).backward()
+                value += loss.item() / len(batches)
+                hand += parts["hand_l1"] / len(batches)
             grad_norm = torch.nn.utils.clip_grad_norm_(teacher.parameters(), cfg.grad_clip).item()
-            value = loss.item()
         except ValueError as err:  # the arm refuses non-finite excitations
             value, grad_norm = math.nan, math.nan
             log.error("%s", err)
         if not (math.isfinite(value) and math.isfinite(grad_norm)):
             raise NonFiniteLoss(f"iteration {it}: loss {value}, gradient norm {grad_norm} "
-                                f"({batch.task}); the last good checkpoint {ckpt_path} is kept")
+                                f"({', '.join(b.task for b in batches)}); the last good checkpoint {ckpt_path} is kept")
         optimizer.step()
-        running.append(parts["hand_l1"])
+        running.append(hand)
         done = it + 1
         if done % 100 == 0:
             history["train"].append({"iteration": done, "hand_l1": float(np.mean(running)),

@@ -1,6 +1,7 @@
 """The teacher: fused closed loop equals the plain-torch reference, training, resume, checkpoints."""
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
@@ -10,7 +11,8 @@ from cabra_models.checkpoint import CheckpointError, load_checkpoint, load_shipp
 from cabra_models.shipped import TEACHER_DIR, load_teacher
 from cabra_models.tasks import make_batch
 from cabra_models.teacher import Teacher, TeacherConfig
-from cabra_models.train import NonFiniteLoss, TrainConfig, evaluate_teacher, train_teacher
+import cabra_models.train as train_module
+from cabra_models.train import NonFiniteLoss, TrainConfig, evaluate_teacher, parse_task_weights, train_teacher
 
 TINY = TeacherConfig(n_hidden=12)
 
@@ -130,3 +132,41 @@ def test_shipped_teacher_reproduces_its_shipped_evaluation():
     for task in tasks:
         for key in ("whole", "movement_hold"):
             assert ours[task][key] == pytest.approx(shipped[task][key], rel=1e-5), (task, key)
+
+
+def test_task_weights_parse_and_reject_bad_input():
+    assert parse_task_weights("Figure8=1, Figure8Inv=0.5") == {"Figure8": 1.0, "Figure8Inv": 0.5}
+    assert parse_task_weights("uniform") == {}
+    with pytest.raises(ValueError, match="TASK=WEIGHT"):
+        parse_task_weights("Figure8")
+    with pytest.raises(ValueError, match="unknown task"):
+        TrainConfig(task_weights={"Figure9": 1.0})
+    with pytest.raises(ValueError, match="positive sum"):
+        TrainConfig(task_weights={"Figure8": 0.0})
+    with pytest.raises(ValueError, match="give one"):
+        TrainConfig(task_weights={"Figure8": 1.0}, curriculum=0.5)
+
+
+def test_task_weights_draw_only_the_weighted_tasks(tmp_path, monkeypatch):
+    drawn = []
+    real = train_module.sample_training_batch
+
+    def recording(*args, **kw):
+        batch = real(*args, **kw)
+        drawn.append(batch.task)
+        return batch
+
+    monkeypatch.setattr(train_module, "sample_training_batch", recording)
+    cfg = TrainConfig(iterations=8, batch_size=3, eval_every=0, seed=3, lr=3e-3, task_weights={"Figure8": 1.0, "Sinusoid": 1.0})
+    train_teacher(tmp_path / "run", TINY, cfg, progress=False)
+    assert set(drawn) == {"Figure8", "Sinusoid"}, drawn
+
+
+def test_tasks_per_step_adds_the_gradients_of_several_batches(tmp_path):
+    cfg = TrainConfig(iterations=4, batch_size=3, eval_every=0, seed=3, lr=3e-3, tasks_per_step=2)
+    whole = train_teacher(tmp_path / "whole", TINY, cfg, progress=False)
+    train_teacher(tmp_path / "split", TINY, cfg, progress=False, stop_after=2)
+    resumed = train_teacher(tmp_path / "split", resume=True, progress=False)
+    one = train_teacher(tmp_path / "one", TINY, dataclasses.replace(cfg, tasks_per_step=1), progress=False)
+    assert all(torch.equal(a, b) for a, b in zip(whole.parameters(), resumed.parameters()))
+    assert not all(torch.equal(a, b) for a, b in zip(whole.parameters(), one.parameters()))
