@@ -2,7 +2,8 @@
 
 ``python -m cabra_models.bench teacher``
     one teacher training iteration (batch 32, the longest trials, 385 steps), fused closed loop
-    against the plain-torch reference, split into plant, network and optimizer.
+    against the plain-torch reference, split into plant, network and optimizer, and the network
+    into the fused loop's own work and the teacher's code around it.
 
 ``python -m cabra_models.bench plant``
     motornet 0.3.0 against our arm on the same work in one run: batch 32, 200 steps of random
@@ -104,9 +105,13 @@ def bench_teacher(batch: int = 32, movement_steps: int = 260, delay_steps: int =
 
     Times the fused closed loop (the training path) and the plain-torch reference, and splits
     the fused iteration into plant (the arm kernels alone, forward and reverse, on the same
-    excitations), optimizer (clip + Adam step) and network (the rest).
+    excitations), optimizer (clip + Adam step) and network (the rest). The network part is split
+    once more into the fused loop's own work (its autograd node alone, forward and backward, on a
+    drive of the same shape, less the plant) and the teacher's code around it (drive and noise,
+    output concatenation, loss, and their autograd).
     """
     from cabra_models.arm import _step_batch, _step_batch_backward
+    from cabra_models.fused_rnn import fused_closed_loop
     from cabra_models.tasks import make_batch
     from cabra_models.teacher import Teacher
 
@@ -150,7 +155,20 @@ def bench_teacher(batch: int = 32, movement_steps: int = 260, delay_steps: int =
                                  gu, arm._packed)
             g, gS = gS, g
 
+    gen = torch.Generator().manual_seed(2)
+    L, H = U.shape[1], teacher.config.n_hidden
+    drive = teacher.config.alpha * teacher.config.noise_state * torch.randn(batch, L, H, generator=gen)
+    g_states, g_h = torch.randn(batch, L, S0.shape[1], generator=gen), torch.randn(batch, L, H, generator=gen)
+
+    def closed_loop_only():
+        W_fb = teacher.W_in[:, -arm.obs_size:]
+        states, h, _, _ = fused_closed_loop(drive, W_fb, teacher.W_rec, teacher.readout.weight, teacher.readout.bias,
+                                            teacher.config.alpha, arm.reset(batch_size=batch), arm._packed)
+        teacher.zero_grad(set_to_none=True)
+        torch.autograd.backward([states, h], [g_states, g_h])
+
     res["plant"] = _best_of(plant_only, repeats)
+    res["closed_loop"] = _best_of(closed_loop_only, repeats)
     res["steps"] = (float(trials.n_steps), float(trials.n_steps))
     return res
 
@@ -162,6 +180,9 @@ def _report_teacher(res: dict[str, tuple[float, float]], batch: int, threads: in
     print(f"  fused closed loop, whole iteration     {fused * 1e3:8.1f} ms")
     print(f"    plant (arm kernels, fwd + bwd)       {res['plant'][0] * 1e3:8.1f} ms")
     print(f"    network (RNN, loss, glue)            {(res['fused_fwd_bwd'][0] - res['plant'][0]) * 1e3:8.1f} ms")
+    print(f"      fused loop (RNN steps, BPTT, dW)   {(res['closed_loop'][0] - res['plant'][0]) * 1e3:8.1f} ms")
+    print(f"      teacher code around it            {(res['fused_fwd_bwd'][0] - res['closed_loop'][0]) * 1e3:8.1f} ms"
+          "   (drive, noise, loss, their autograd)")
     print(f"    optimizer (clip + Adam)              {res['optimizer'][0] * 1e3:8.1f} ms")
     eager = res["eager_fwd_bwd"][0] + res["optimizer"][0]
     print(f"  plain-torch reference, whole iteration {eager * 1e3:8.1f} ms   ({eager / fused:.2f}x the fused path)")

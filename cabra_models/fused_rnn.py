@@ -2,14 +2,13 @@
 
 The teacher's training is a 385-step loop of a 256-unit RNN step and an arm step. Through
 autograd, each step records ~15 graph nodes and replays them backward, and the dispatch overhead
-rivals the arithmetic. Here the whole trial is one :class:`torch.autograd.Function`: the forward
-loop runs vectorised torch kernels without a graph (MKL matmuls, elementwise) and the arm's
-compiled numba kernels of :mod:`cabra_models.arm`; the backward pass through time is written out
-by hand, and the weight gradients are a few large matmuls over all steps at once.
-``Teacher.rollout(fused=False)`` is the plain-torch reference it is tested against
-(``tests/test_teacher.py``); ``python -m cabra_models.bench teacher`` times both.
+rivals the arithmetic. Here the whole trial is one :class:`torch.autograd.Function` whose forward
+loop and reverse-time loop are written out without a graph, and whose weight gradients are a few
+large matmuls over all steps at once. ``Teacher.rollout(fused=False)`` is the plain-torch
+reference it is tested against (``tests/test_teacher.py``); ``python -m cabra_models.bench
+teacher`` times both.
 
-Per step t = 0..L-1 (time-major inside, batch-major outside)::
+Per step t = 0..L-1::
 
     fb_t  = observe(state_{t-1})                       (state_{-1} = reset)
     x_t   = (1 - alpha) x_{t-1} + drive_t + alpha (W_fb fb_t + W_rec h_{t-1})
@@ -19,98 +18,159 @@ Per step t = 0..L-1 (time-major inside, batch-major outside)::
 
 ``drive`` (B, L, H) carries everything that does not depend on the loop (task inputs, bias and
 noise, already multiplied by alpha), so autograd computes its part of the gradient.
+
+Design
+------
+A step's arithmetic is one (B, H) x (H, H) product each way; the rest is small, so a step costs
+that product plus the fewest calls that can carry the rest. The network's input of step t,
+``z_t = [h_{t-1} | fb_t]``, is one block of a buffer ``Z`` (L+1, B, H+14) that the loop fills in
+place (``h_t`` from the softplus, ``fb_{t+1}`` from the arm's new state), so that:
+
+* forward, in torch and the arm only: ``x_t = drive_t + z_t [alpha W_rec | alpha W_fb]^T`` is one
+  addmm, then the leak; the softplus writes into ``Z``; the readout's addmm and sigmoid; the arm's
+  compiled step; the feedback copied into ``Z``.
+* reverse: a compiled kernel adds the gradients that reach ``state_t`` (through ``fb_{t+1}`` and
+  from the loss); the arm's compiled reverse step; a compiled kernel runs the readout and the
+  softplus backward (the gradients of the readout's pre-activation ``r_t = W_out h_t + b_out``
+  and of ``x_t``, with the small (B, 6) x (6, H) product); one matmul
+  ``gx_t [alpha W_rec | alpha W_fb]`` gives the gradients of ``z_t``, i.e. of ``h_{t-1}`` and
+  ``fb_t``.
+
+Torch keeps the matmuls (MKL) and the softplus and sigmoid (vectorised transcendentals; numba
+without SVML computes them one element at a time, several times slower); the compiled kernels
+fuse the reverse loop's elementwise work. The arm's kernels are called from Python rather than
+from the kernels here because numba's cache does not notice changes to compiled functions in
+other files.
+
+Arrays are time-major inside (each step's block is contiguous) with one padding step, so that
+each weight gradient is one matmul over all (L+1) B rows: ``X`` holds ``x_{-1} = 0`` at index 0
+and step t at t+1, ``Z`` holds ``z_t`` at t; the reverse-time gradient ``GX`` holds step t at t
+and its terminal condition ``gx_L = 0`` at L, ``GR`` step t at t+1 (beside ``h_t`` in ``Z``) and
+zero at 0. Outputs and incoming gradients are batch-major (B, L, .).
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 import torch
+import torch.nn.functional as F
 
-from cabra_models.arm import OBS_SLICE, STATE_SIZE, _step_batch, _step_batch_backward
+from cabra_models.arm import OBS_SIZE, OBS_SLICE, STATE_SIZE, _step_batch, _step_batch_backward
 
 __all__ = ["fused_closed_loop"]
 
+_jit = numba.njit(cache=True, fastmath=False, nogil=True)
+
+
+@_jit
+def _state_gradient(t, Q_fb, G_S, g_state, obs_start):
+    """g_state (B, STATE_SIZE) += the gradients reaching state_t, through fb_{t+1} (Q_fb (B, OBS)) and G_S[t]."""
+    for b in range(g_state.shape[0]):
+        for k in range(Q_fb.shape[1]):
+            g_state[b, obs_start + k] += Q_fb[b, k]
+        for k in range(g_state.shape[1]):
+            g_state[b, k] += G_S[t, b, k]
+
+
+@_jit
+def _hidden_gradient(t, g_e_arm, G_E, E, G_H, W_out, Q, SIG, GX, GR, leak):
+    """Reverse of the readout and the softplus at step t: GR[t+1] = dL/dr_t, GX[t] = dL/dx_t.
+
+    Time-major: g_e_arm (B, M) is the arm's gradient of e_t; G_E (L, B, M), G_H (L, B, H) the
+    loss's of e and h; E (L, B, M); Q (B, H+OBS) = gx_{t+1} [alpha W_rec | alpha W_fb], whose first
+    H columns reach h_t; SIG (L+1, B, H) = sigmoid of X; GX (L+1, B, H) with GX[L] = 0;
+    GR (L+1, B, M); ``leak`` = 1 - alpha in GX's dtype.
+    """
+    M, H = W_out.shape
+    proj = np.empty(H, dtype=GX.dtype)  # dL/dr_t W_out, one row
+    for b in range(GX.shape[1]):
+        proj[:] = 0
+        for m in range(M):
+            e = E[t, b, m]
+            GR[t + 1, b, m] = (g_e_arm[b, m] + G_E[t, b, m]) * (e * (1.0 - e))
+            gr, w = GR[t + 1, b, m], W_out[m]
+            for j in range(H):
+                proj[j] += gr * w[j]
+        g_h, q, sig, gx, gx_next = G_H[t, b], Q[b], SIG[t + 1, b], GX[t, b], GX[t + 1, b]
+        for j in range(H):
+            gx[j] = ((g_h[j] + proj[j]) + q[j]) * sig[j] + leak * gx_next[j]
+
+
+def _time_major(g: torch.Tensor) -> np.ndarray:
+    """A batch-major (B, L, n) gradient as a contiguous time-major (L, B, n) array."""
+    return g.detach().transpose(0, 1).contiguous().numpy()
+
+
 class _FusedClosedLoop(torch.autograd.Function):
-    """Forward and backward are explicit loops over time without an autograd graph: each step is a
-    handful of vectorised torch kernels (MKL matmuls, Sleef elementwise) and one compiled arm call."""
+    """The closed loop over all steps; the module docstring describes the buffers."""
 
     @staticmethod
     def forward(ctx, drive, W_fb, W_rec, W_out, b_out, alpha, state0, params):
         B, L, H = drive.shape
+        M = W_out.shape[0]
         dt = drive.dtype
+        W_in_T = torch.cat([(alpha * W_rec.detach()).T, (alpha * W_fb.detach()).T])  # (H+OBS, H)
+        W_out_T = W_out.detach().T.contiguous()  # (H, M)
         D = drive.detach().transpose(0, 1).contiguous()  # (L, B, H)
-        Wfb_aT = (alpha * W_fb.detach()).T.contiguous()  # (14, H)
-        Wrec_aT = (alpha * W_rec.detach()).T.contiguous()  # (H, H)
-        WoutT = W_out.detach().T.contiguous()  # (H, 6)
-        bo = b_out.detach()
-        X = torch.empty(L, B, H, dtype=dt)
-        Hs = torch.empty(L, B, H, dtype=dt)
-        E = torch.empty(L, B, W_out.shape[0], dtype=dt)
-        S = torch.empty(L, B, STATE_SIZE, dtype=dt)
-        FB = torch.empty(L, B, 14, dtype=dt)
-        x = torch.zeros(B, H, dtype=dt)
-        h = torch.zeros(B, H, dtype=dt)
-        state = state0.detach()
-        S_np = S.numpy()
+        X = torch.empty(L + 1, B, H, dtype=dt)  # X[t+1] = x_t
+        X[0] = 0
+        Z = torch.empty(L + 1, B, H + OBS_SIZE, dtype=dt)  # Z[t] = [h_{t-1} | fb_t]
+        Z[0, :, :H] = 0
+        S = torch.empty(L + 1, B, STATE_SIZE, dtype=dt)  # S[t+1] = state_t
+        S[0] = state0.detach()
+        E = torch.empty(L, B, M, dtype=dt)
+        r = torch.empty(B, M, dtype=dt)  # the readout's pre-activation r_t
+        Z_np, S_np, E_np = Z.numpy(), S.numpy(), E.numpy()
+        Z_np[0, :, H:] = S_np[0, :, OBS_SLICE]
         bad = 0
         for t in range(L):
-            fb = FB[t]
-            fb.copy_(state[:, OBS_SLICE])
-            xt = X[t]
-            torch.addmm(D[t], fb, Wfb_aT, out=xt)
-            xt.addmm_(h, Wrec_aT).add_(x, alpha=1.0 - alpha)
-            Hs[t].copy_(torch.nn.functional.softplus(xt))
-            x, h = xt, Hs[t]
-            torch.sigmoid(torch.addmm(bo, h, WoutT), out=E[t])
-            bad += _step_batch(state.numpy(), E[t].numpy(), S_np[t], params)
-            state = S[t]
+            x = torch.addmm(D[t], Z[t], W_in_T, out=X[t + 1]).add_(X[t], alpha=1.0 - alpha)
+            h = F.softplus(x, out=Z[t + 1, :, :H])
+            torch.sigmoid(torch.addmm(b_out.detach(), h, W_out_T, out=r), out=E[t])
+            bad += _step_batch(S_np[t], E_np[t], S_np[t + 1], params)
+            Z_np[t + 1, :, H:] = S_np[t + 1, :, OBS_SLICE]
         if bad:
             raise ValueError(f"the network produced {bad} non-finite muscle excitation(s)")
-        ctx.arrays = (X, Hs, E, S, FB)
+        ctx.arrays = (X, Z, S, E)
         ctx.alpha, ctx.params = alpha, params
-        ctx.save_for_backward(W_fb, W_rec, W_out, state0)
-        bm = lambda a: a.transpose(0, 1).contiguous()  # noqa: E731
-        return bm(S), bm(Hs), bm(E), bm(FB)
+        ctx.save_for_backward(W_fb, W_rec, W_out)
+        fb = Z[:L, :, H:].transpose(0, 1)
+        ctx.mark_non_differentiable(fb)
+        return S[1:].transpose(0, 1).contiguous(), Z[1:, :, :H].transpose(0, 1), E.transpose(0, 1).contiguous(), fb
 
     @staticmethod
     def backward(ctx, g_states, g_h, g_e, g_fb):
-        W_fb, W_rec, W_out, state0 = ctx.saved_tensors
-        X, Hs, E, S, FB = ctx.arrays
-        L, B, H = X.shape
-        a, P = ctx.alpha, ctx.params
-        dt = X.dtype
-        tm = lambda g, n: (torch.zeros(L, B, n, dtype=dt) if g is None  # noqa: E731
-                           else g.transpose(0, 1).contiguous())
-        G_S, G_H, G_E = tm(g_states, STATE_SIZE), tm(g_h, H), tm(g_e, E.shape[2])
-        W_fb_a, W_rec_a, Wout = a * W_fb.detach(), a * W_rec.detach(), W_out.detach()
-        GX = torch.empty(L, B, H, dtype=dt)
-        GZ = torch.empty(L, B, E.shape[2], dtype=dt)
-        g_state = torch.zeros(B, STATE_SIZE, dtype=torch.float64)  # d loss / d state_t
-        g_prev = torch.empty(B, STATE_SIZE, dtype=torch.float64)
-        g_e_arm = torch.empty(B, E.shape[2], dtype=torch.float64)
-        g_x_next = torch.zeros(B, H, dtype=dt)
-        SIG = torch.sigmoid(X)  # softplus' derivative, all steps at once
-        S_np, E_np = S.numpy(), E.numpy()
-        s0 = state0.detach().numpy()
-        for t in range(L - 1, -1, -1):
-            g_state += G_S[t]
-            _step_batch_backward(S_np[t - 1] if t > 0 else s0, E_np[t], g_state.numpy(), g_prev.numpy(),
-                                 g_e_arm.numpy(), P)
-            e = E[t]
-            gz = GZ[t]
-            torch.mul(g_e_arm.to(dt).add_(G_E[t]), e * (1.0 - e), out=gz)
-            g_h_t = torch.addmm(G_H[t], gz, Wout).addmm_(g_x_next, W_rec_a)
-            gx = GX[t]
-            torch.mul(g_h_t, SIG[t], out=gx).add_(g_x_next, alpha=1.0 - a)
-            g_x_next = gx
-            g_prev[:, OBS_SLICE] += gx @ W_fb_a
-            g_state, g_prev = g_prev, g_state
-        # weight gradients as a few large matmuls over all steps
-        gx = GX.reshape(L * B, H)
-        h_prev = torch.cat([torch.zeros(1, B, H, dtype=dt), Hs[:-1]]).reshape(L * B, H)
-        gz = GZ.reshape(L * B, -1)
+        W_fb, W_rec, W_out = ctx.saved_tensors
+        X, Z, S, E = ctx.arrays
         ctx.arrays = None
-        return (GX.transpose(0, 1), a * (gx.T @ FB.reshape(L * B, -1)), a * (gx.T @ h_prev),
-                gz.T @ Hs.reshape(L * B, H), gz.sum(0), None, None, None)
+        L1, B, H = X.shape
+        L, M = L1 - 1, W_out.shape[0]
+        a, dt = ctx.alpha, X.dtype
+        W_in = torch.cat([a * W_rec.detach(), a * W_fb.detach()], 1)  # (H, H+OBS)
+        SIG = torch.sigmoid(X)  # softplus' derivative, all steps at once
+        GX = torch.empty(L + 1, B, H, dtype=dt)  # GX[t] = dL/dx_t
+        GX[L] = 0
+        GR = torch.empty(L + 1, B, M, dtype=dt)  # GR[t+1] = dL/dr_t
+        GR[0] = 0
+        Q = torch.zeros(B, H + OBS_SIZE, dtype=dt)  # gx_{t+1} W_in = dL/d[h_t | fb_{t+1}] through x_{t+1}
+        g_state = np.zeros((B, STATE_SIZE))  # dL/dstate_t, float64 as the arm's reverse pass
+        g_prev = np.empty_like(g_state)
+        g_e_arm = np.empty((B, M))
+        G_S, G_H, G_E = _time_major(g_states), _time_major(g_h), _time_major(g_e)
+        S_np, E_np, Q_np, GX_np, GR_np = S.numpy(), E.numpy(), Q.numpy(), GX.numpy(), GR.numpy()
+        SIG_np, W_out_np, Q_fb = SIG.numpy(), W_out.detach().numpy(), Q.numpy()[:, H:]
+        leak = GX_np.dtype.type(1.0 - a)
+        for t in range(L - 1, -1, -1):
+            _state_gradient(t, Q_fb, G_S, g_state, OBS_SLICE.start)
+            _step_batch_backward(S_np[t], E_np[t], g_state, g_prev, g_e_arm, ctx.params)
+            _hidden_gradient(t, g_e_arm, G_E, E_np, G_H, W_out_np, Q_np, SIG_np, GX_np, GR_np, leak)
+            torch.mm(GX[t], W_in, out=Q)
+            g_state, g_prev = g_prev, g_state
+        # weight gradients, one matmul each over all (L+1) B rows; the padding rows are zero
+        gx, gr, z = GX.reshape(-1, H), GR.reshape(-1, M), Z.reshape(-1, H + OBS_SIZE)
+        g_W_in = a * (z.T @ gx).T  # (H, H+OBS): [W_rec | W_fb]; MKL is faster this way round than gx.T @ z
+        return (GX[:L].transpose(0, 1), g_W_in[:, H:], g_W_in[:, :H], gr.T @ z[:, :H], gr.sum(0),
+                None, None, None)
 
 
 def fused_closed_loop(drive: torch.Tensor, W_fb: torch.Tensor, W_rec: torch.Tensor, W_out: torch.Tensor,
@@ -118,7 +178,8 @@ def fused_closed_loop(drive: torch.Tensor, W_fb: torch.Tensor, W_rec: torch.Tens
     """Run the closed loop; returns (states (B, L, 42), h (B, L, H), excitations (B, L, 6), feedback (B, L, 14)).
 
     Differentiable with respect to ``drive``, ``W_fb`` (H, 14), ``W_rec`` (H, H), ``W_out`` (6, H)
-    and ``b_out`` (6,); ``state0`` is the arm's reset state. All tensors share one float dtype.
+    and ``b_out`` (6,); ``state0`` is the arm's reset state and the feedback is an output without a
+    gradient. All tensors share one float dtype. Non-finite excitations raise ``ValueError``.
     """
     dtypes = {t.dtype for t in (drive, W_fb, W_rec, W_out, b_out, state0)}
     if len(dtypes) != 1 or dtypes.pop() not in (torch.float32, torch.float64):
