@@ -113,14 +113,17 @@ class Teacher(nn.Module):
         u_task = (batch.inputs_as_read if task_inputs is None else task_inputs).to(self.W_rec.dtype)  # (B, L, 14)
         B, L, _ = u_task.shape
         H, a = cfg.n_hidden, cfg.alpha
-        W_task, W_fb = self.W_in[:, :N_TASK_INPUTS], self.W_in[:, N_TASK_INPUTS:]
-        # everything that does not depend on the closed loop, for all steps in one matmul
-        drive = u_task @ W_task.T + self.b  # (B, L, H)
+        W_fb = self.W_in[:, N_TASK_INPUTS:]
+        # alpha times everything that does not depend on the closed loop, for all steps at once;
+        # alpha scales the small weights rather than the (B, L, H) result, and the noise adds in place
+        W_in_a = a * self.W_in  # (H, 28)
+        drive = u_task @ W_in_a[:, :N_TASK_INPUTS].T  # (B, L, H)
+        drive.add_(a * self.b)
         if noise:
-            n_u = torch.randn(B, L, cfg.n_inputs, generator=generator).to(u_task.dtype) * cfg.noise_input
-            n_h = torch.randn(B, L, H, generator=generator).to(u_task.dtype) * cfg.noise_state
-            drive = drive + n_u @ self.W_in.T + n_h
-        drive = a * drive
+            n_u = torch.randn(B, L, cfg.n_inputs, generator=generator).to(u_task.dtype)
+            n_h = torch.randn(B, L, H, generator=generator).to(u_task.dtype)
+            drive.view(B * L, H).addmm_(n_u.view(B * L, -1), W_in_a.T, alpha=cfg.noise_input)
+            drive.add_(n_h, alpha=a * cfg.noise_state)
         dtype = self.W_rec.dtype
         state = arm.reset(batch_size=B, dtype=dtype)
         if fused:
@@ -159,7 +162,7 @@ class Teacher(nn.Module):
         parts = {
             "hand_l1": hand_l1(out.hand, target),
             "muscle": cfg.w_muscle * out.activation.abs().sum(-1).mean(),
-            "rate": cfg.w_rate * out.hidden.abs().mean(),
+            "rate": cfg.w_rate * out.hidden.mean(),  # mean |h|: h = softplus(x) >= 0
             "weight": cfg.w_weight * sum(p.abs().mean() for p in self.parameters()),
             "dynamics": cfg.w_dynamics * torch.linalg.norm(
                 self.W_rec * torch.sigmoid(out.hidden).mean((0, 1)) ** 2),

@@ -170,3 +170,27 @@ def test_tasks_per_step_adds_the_gradients_of_several_batches(tmp_path):
     one = train_teacher(tmp_path / "one", TINY, dataclasses.replace(cfg, tasks_per_step=1), progress=False)
     assert all(torch.equal(a, b) for a, b in zip(whole.parameters(), resumed.parameters()))
     assert not all(torch.equal(a, b) for a, b in zip(whole.parameters(), one.parameters()))
+
+
+def test_noisy_rollout_follows_the_documented_equations():
+    """x_{t+1} = x_t + a (-x_t + W_rec h_t + b + n_h) + a W_in (u_t + n_u), written out step by step
+    with the noise drawn in the rollout's order (inputs, then state)."""
+    torch.manual_seed(0)
+    model = Teacher(TINY).double()
+    batch = make_batch("Figure8", 2, movement_steps=100, delay_steps=25, seed=0)
+    out = model.rollout(batch, generator=torch.Generator().manual_seed(5))
+    cfg, arm, a = model.config, model.arm, model.config.alpha
+    u_task = batch.inputs_as_read.double()
+    B, L, _ = u_task.shape
+    gen = torch.Generator().manual_seed(5)
+    n_u = torch.randn(B, L, cfg.n_inputs, generator=gen).double() * cfg.noise_input
+    n_h = torch.randn(B, L, cfg.n_hidden, generator=gen).double() * cfg.noise_state
+    x = torch.zeros(B, cfg.n_hidden, dtype=torch.float64)
+    h, state = torch.zeros_like(x), arm.reset(batch_size=B, dtype=torch.float64)
+    with torch.no_grad():
+        for t in range(L):
+            u = torch.cat([u_task[:, t], arm.observe(state)], -1)
+            x = x + a * (-x + h @ model.W_rec.T + model.b + n_h[:, t]) + a * (u + n_u[:, t]) @ model.W_in.T
+            h = torch.nn.functional.softplus(x)
+            state = arm.step(state, torch.sigmoid(model.readout(h)))
+            torch.testing.assert_close(out.hidden[:, t + 1], h, rtol=1e-9, atol=1e-9)
