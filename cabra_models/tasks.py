@@ -43,7 +43,7 @@ __all__ = [
     "COMPOUND_STEPS", "DELAYS", "FULL_TASKS", "HOLD_STEPS", "N_TASK_INPUTS", "OOD_SEGMENT_STEPS",
     "OOD_TARGETS", "REACH_RADIUS", "STABLE_STEPS", "TASKS", "TASK_NAMES", "X0", "TaskSpec",
     "TrialBatch", "compound_batch", "direction_grid", "eval_batches", "get_task", "make_batch",
-    "ood_batch", "ood_path", "sample_training_batch",
+    "ood_batch", "ood_path", "sample_training_batch", "task_probabilities",
 ]
 
 STABLE_STEPS = 25
@@ -329,6 +329,21 @@ def make_batch(task: str | TaskSpec, batch_size: int | None = None, *, movement_
                   _check_dtype(dtype))
 
 
+def task_probabilities(task_weights: Sequence[float]) -> np.ndarray:
+    """Sampling probabilities from ``task_weights``, one non-negative weight per task of ``TASKS``.
+
+    Example
+    -------
+    >>> task_probabilities([1, 1] + [0] * 8)[:3]
+    array([0.5, 0.5, 0. ])
+    """
+    w = np.asarray(task_weights, dtype=np.float64)
+    if w.shape != (len(TASKS),) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+        raise ValueError(f"task_weights must be {len(TASKS)} non-negative finite numbers with a positive "
+                         f"sum, got {task_weights!r}")
+    return w / w.sum()
+
+
 def sample_training_batch(seed: int | np.random.Generator | None, batch_size: int = 32,
                           split: str = "train", dtype: torch.dtype = torch.float32,
                           task_weights: Sequence[float] | None = None) -> TrialBatch:
@@ -350,11 +365,7 @@ def sample_training_batch(seed: int | np.random.Generator | None, batch_size: in
     if task_weights is None:
         spec = TASKS[rng.integers(len(TASKS))]
     else:
-        w = np.asarray(task_weights, dtype=np.float64)
-        if w.shape != (len(TASKS),) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
-            raise ValueError(f"task_weights must be {len(TASKS)} non-negative finite numbers with a positive "
-                             f"sum, got {task_weights!r}")
-        spec = TASKS[rng.choice(len(TASKS), p=w / w.sum())]
+        spec = TASKS[rng.choice(len(TASKS), p=task_probabilities(task_weights))]
     durations = spec.movement_steps(split)
     return make_batch(spec, batch_size, movement_steps=durations[rng.integers(len(durations))],
                       delay_steps=DELAYS[rng.integers(len(DELAYS))], split=split, seed=rng,

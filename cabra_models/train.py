@@ -19,7 +19,7 @@ import torch
 from tqdm.auto import tqdm
 
 from cabra_models.checkpoint import load_checkpoint, load_weights, save_checkpoint
-from cabra_models.tasks import TASK_NAMES, eval_batches, sample_training_batch
+from cabra_models.tasks import TASK_NAMES, eval_batches, sample_training_batch, task_probabilities
 from cabra_models.teacher import Teacher, TeacherConfig, hand_l1
 
 __all__ = ["NonFiniteLoss", "TrainConfig", "evaluate_teacher", "parse_task_weights", "train_teacher"]
@@ -40,14 +40,12 @@ def parse_task_weights(text: str) -> dict[str, float]:
         return {}
     weights = {}
     for item in text.split(","):
-        name, sep, value = item.partition("=")
+        name, _, value = item.partition("=")  # no "=": value "" fails float()
         try:
             weights[name.strip()] = float(value)
         except ValueError:
-            sep = ""
-        if not sep:
             raise ValueError(f"task weights are TASK=WEIGHT pairs separated by commas (or 'uniform'), "
-                             f"got {item!r} in {text!r}")
+                             f"got {item!r} in {text!r}") from None
     return weights
 
 
@@ -81,11 +79,12 @@ class TrainConfig:
         unknown = sorted(set(self.task_weights) - set(TASK_NAMES))
         if unknown:
             raise ValueError(f"task_weights names unknown task(s) {unknown}; the tasks are {list(TASK_NAMES)}")
-        w = list(self.task_weights.values())
-        if w and (not all(math.isfinite(v) and v >= 0 for v in w) or sum(w) <= 0):
-            raise ValueError(f"task_weights must be non-negative and finite with a positive sum, "
-                             f"got {self.task_weights}")
-        if w and self.curriculum > 0:
+        if self.task_weights:
+            try:
+                task_probabilities([self.task_weights.get(t, 0.0) for t in TASK_NAMES])
+            except ValueError as err:
+                raise ValueError(f"task_weights {self.task_weights}: {err}") from None
+        if self.task_weights and self.curriculum > 0:
             raise ValueError(f"task_weights ({self.task_weights}) and curriculum ({self.curriculum}) both set "
                              f"the task sampling; give one")
 
@@ -191,8 +190,8 @@ def train_teacher(out_dir: str | Path, model_config: TeacherConfig | None = None
     running, t0 = [], time.perf_counter()
     for it in bar:
         seeds = [_iteration_seed(cfg.seed, it, j) for j in range(cfg.tasks_per_step)]
-        batches = [sample_training_batch(s, batch_size=cfg.batch_size, task_weights=_task_weights(cfg, history))
-                   for s in seeds]
+        weights = _task_weights(cfg, history)
+        batches = [sample_training_batch(s, batch_size=cfg.batch_size, task_weights=weights) for s in seeds]
         for group in optimizer.param_groups:
             group["lr"] = cfg.lr_at(it)
         optimizer.zero_grad(set_to_none=True)
