@@ -25,16 +25,20 @@ __all__: list[str] = []
 _c_int = ctypes.c_int
 
 
+# Our own prototypes of the two C-API functions: setting ``restype``/``argtypes`` on
+# ``ctypes.pythonapi.PyCapsule_GetName`` itself would change them for everyone in the process.
+_capsule_name = ctypes.PYFUNCTYPE(ctypes.c_char_p, ctypes.py_object)(
+    ("PyCapsule_GetName", ctypes.pythonapi))
+_capsule_pointer = ctypes.PYFUNCTYPE(ctypes.c_void_p, ctypes.py_object, ctypes.c_char_p)(
+    ("PyCapsule_GetPointer", ctypes.pythonapi))
+
+
 def address(module: str, name: str) -> int:
     """Address of ``scipy.linalg.cython_<module>.<name>`` (``module``: "blas" or "lapack")."""
     from scipy.linalg import cython_blas, cython_lapack
 
-    get_name = ctypes.pythonapi.PyCapsule_GetName
-    get_name.restype, get_name.argtypes = ctypes.c_char_p, [ctypes.py_object]
-    get_pointer = ctypes.pythonapi.PyCapsule_GetPointer
-    get_pointer.restype, get_pointer.argtypes = ctypes.c_void_p, [ctypes.py_object, ctypes.c_char_p]
     capsule = {"blas": cython_blas, "lapack": cython_lapack}[module].__pyx_capi__[name]
-    return get_pointer(capsule, get_name(capsule))
+    return _capsule_pointer(capsule, _capsule_name(capsule))
 
 
 @lru_cache(maxsize=None)

@@ -27,7 +27,9 @@ import subprocess
 import sys
 import tempfile
 import time
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
+from typing import Iterator
 
 __all__ = ["config", "make_data", "run_backend", "main"]
 
@@ -102,18 +104,36 @@ def _rotated(x, seed: int):
     return x @ q.T
 
 
+@contextmanager
+def _torch_threads(threads: int) -> Iterator[None]:
+    """torch's intra-op thread count set to ``threads`` inside the block, restored after it."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def _child(backend: str, quick: bool, seed: int, threads: int, out: str) -> None:
-    """Body of one backend's subprocess: writes a JSON report to ``out``."""
+    """Body of one backend's subprocess: writes a JSON report to ``out``.
+
+    For dsa-metric, torch runs on ``threads`` threads while the backend runs (the caller's
+    count is restored afterwards, should this be called in-process).
+    """
+    with _torch_threads(threads) if backend == "dsa-metric" else nullcontext():
+        _child_report(backend, quick, seed, out)
+
+
+def _child_report(backend: str, quick: bool, seed: int, out: str) -> None:
     import resource
 
     import numpy as np
 
     from . import dsa
 
-    if backend == "dsa-metric":
-        import torch
-
-        torch.set_num_threads(threads)
     cfg = config(quick)
     xs = make_data(cfg, seed)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -152,14 +172,21 @@ def run_backend(backend: str, quick: bool = False, seed: int = 0, threads: int =
     Returns
     -------
     dict
-        ``seconds``, ``matrix``, ``maxrss_mb`` (peak resident memory of the process),
-        ``maxrss_mb_before`` (after imports and data), ``rotated`` and ``rotated_seconds``.
+        ``backend``, ``seconds``, ``compile_seconds`` (loading or compiling the alignment loop
+        before the timing; 0 for dsa-metric), ``matrix``, ``maxrss_mb`` (peak resident memory of
+        the process), ``maxrss_mb_before`` (after imports and data), ``rotated`` (the
+        rotated-observation check) and ``rotated_seconds``.
 
     Example
     -------
-    >>> r = run_backend("cabra", quick=True)  # doctest: +SKIP
-    >>> sorted(r)[:2]  # doctest: +SKIP
-    ['backend', 'matrix']
+    Ours at the quick sizes takes a few seconds (dsa-metric's side, minutes):
+
+    >>> r = run_backend("cabra", quick=True, threads=1)
+    >>> sorted(r)  # doctest: +NORMALIZE_WHITESPACE
+    ['backend', 'compile_seconds', 'matrix', 'maxrss_mb', 'maxrss_mb_before', 'rotated',
+     'rotated_seconds', 'seconds']
+    >>> len(r["matrix"]), r["rotated"] < 1e-6
+    (3, True)
     """
     env = dict(os.environ)
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -210,7 +237,13 @@ def main(argv: list[str] | None = None) -> dict:
 
     Example
     -------
-    >>> main(["--quick", "--skip-dsa-metric"])  # doctest: +SKIP
+    Ours only, at the quick sizes (a few seconds; it logs the report):
+
+    >>> summary = main(["--quick", "--skip-dsa-metric"])
+    >>> sorted(summary)
+    ['cabra', 'overlap_offdiag_mean', 'overlap_seconds', 'rank_mean', 'rank_seconds']
+    >>> summary["cabra"]["rotated"] < 1e-6
+    True
     """
     import numpy as np
 

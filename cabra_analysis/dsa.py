@@ -89,6 +89,7 @@ True
 
 from __future__ import annotations
 
+import logging
 import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -919,12 +920,25 @@ def _collection(x: Any, dim: str, name: str, time_dim: str, feature_dim: str):
 
 def _dsa_metric_matrix(xs, ys, *, n_delays, delay_interval, rank, lamb, score_method,
                        seed, options):
-    """Run dsa-metric's own ``DSA`` on copies of the data; returns an (nx, ny) array."""
+    """Run dsa-metric's own ``DSA`` on copies of the data; returns an (nx, ny) array.
+
+    The caller's global state is left as it was: torch is seeded inside a forked RNG state,
+    dsa-metric's warnings are silenced only here, and the root logger is restored after the
+    first import of dsa-metric (its dependency pydmd calls ``logging.basicConfig`` when
+    imported, which would make the caller's own ``basicConfig`` a no-op).
+    """
+    root = logging.getLogger()
+    root_handlers, root_level = list(root.handlers), root.level
     try:
         import torch
         from DSA import DSA
     except ImportError as err:  # pragma: no cover - dependency declared in pyproject
         raise ImportError("backend='dsa-metric' needs the dsa-metric package (import DSA)") from err
+    finally:
+        for handler in [h for h in root.handlers if h not in root_handlers]:
+            root.removeHandler(handler)
+            handler.close()
+        root.setLevel(root_level)
     X = [np.array(x, copy=True) for x in xs]  # dsa-metric normalises in place
     Y = None if ys is None else [np.array(y, copy=True) for y in ys]
     kwargs = dict(n_delays=n_delays, delay_interval=delay_interval, rank=rank, lamb=lamb)

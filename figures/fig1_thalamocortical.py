@@ -27,11 +27,11 @@ Choices where the paper is silent
 - ``N = 200`` cortical units, ``tau = 10 ms``, frequencies 2, 4, 6, 8 Hz, ``seed = 0``.
 - ``J0_ij ~ N(0, g^2 / N)`` with gain ``g = 0.8``, not 1: at ``g = 1`` the bulk of the spectrum
   reaches ``Re = 1``, and after the rank-one perturbation some other eigenvalue sits at or past
-  the line (with this construction, seeds 0, 1, 2 give a largest non-placed ``Re`` of 0.97,
-  1.007 and 0.995), so the placed pair would not be the only mode that survives. With
-  ``g = 0.8`` it is at most 0.78 over the four motifs (reported as ``fig1_max_real_rest``), so
-  every other mode decays with time constant ``<= tau / 0.22 ~ 45 ms``. :func:`compute` raises
-  if any motif breaks this.
+  the line (with this construction, seeds 0, 1, 2 give a largest non-placed ``Re`` over the
+  four motifs of 0.97, 1.05 and 0.995), so the placed pair would not be the only mode that
+  survives. With ``g = 0.8`` it is at most 0.78 over the four motifs (reported as
+  ``fig1_max_real_rest``), so every other mode decays with time constant
+  ``<= tau / 0.22 ~ 45 ms``. :func:`compute` raises if any motif breaks this.
 - ``u_k``: independent random unit vectors (only their direction matters; ``v_k`` scales
   inversely). ``v_k``: the minimum-norm solution. Readout ``r`` and initial state ``h0``: random
   unit vectors. All four come from independent streams of one ``numpy.random.SeedSequence``.

@@ -11,7 +11,7 @@ when every selected figure rendered, 1 otherwise (2 for a bad command line).
 Examples
 --------
 >>> import tempfile
->>> main(["--only", "fig1", "--out", tempfile.mkdtemp(), "--quiet"])
+>>> main(["--only", "fig1", "--out", tempfile.mkdtemp(), "--cache", tempfile.mkdtemp(), "--quiet"])
 0
 """
 
@@ -92,15 +92,18 @@ def render(spec: FigureSpec, out_dir: Path, cache_dir: Path = CACHE_DIR, refresh
     -------
     Outcome
 
+    Notes
+    -----
+    No matplotlib backend is selected (that would change the caller's): ``draw()`` returns a
+    :class:`matplotlib.figure.Figure` made without pyplot, and saving it picks the canvas for
+    each file format, so this works headless as it is.
+
     Examples
     --------
     >>> import tempfile
-    >>> render(FIGURES[0], Path(tempfile.mkdtemp())).status
+    >>> render(FIGURES[0], Path(tempfile.mkdtemp()), Path(tempfile.mkdtemp())).status
     'rendered'
     """
-    import matplotlib
-
-    matplotlib.use("Agg")  # headless: figures are files
     t0 = time.perf_counter()
     try:
         mod = spec.load()
@@ -147,8 +150,11 @@ def render_all(specs: Sequence[FigureSpec], out_dir: Path = OUT_DIR, cache_dir: 
     Examples
     --------
     >>> import tempfile
-    >>> [o.ok for o in render_all(FIGURES, Path(tempfile.mkdtemp()), progress=False)]
+    >>> out, cache = Path(tempfile.mkdtemp()), Path(tempfile.mkdtemp())
+    >>> [o.ok for o in render_all(FIGURES, out, cache, progress=False)]
     [True]
+    >>> sorted(p.name for p in out.iterdir())
+    ['fig1.pdf', 'fig1.png', 'numbers.json', 'numbers.md']
     """
     out_dir = Path(out_dir)
     outcomes = []

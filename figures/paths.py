@@ -18,6 +18,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+from cabra_models.shipped import DATA_DIR as SHIPPED_DATA_DIR
+
 __all__ = [
     "CACHE_DIR",
     "DATA_DIR",
@@ -31,7 +33,7 @@ __all__ = [
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 REPO_ROOT = PACKAGE_DIR.parent
-DATA_DIR = REPO_ROOT / "data"  # shipped checkpoints, configs, histories
+DATA_DIR = SHIPPED_DATA_DIR  # shipped checkpoints, configs, histories (cabra_models.shipped owns the path)
 OUT_DIR = REPO_ROOT / "out" / "figures"  # rendered figures and the numbers report (git-ignored)
 CACHE_DIR = REPO_ROOT / ".cache" / "figures"  # what prepare() computes (git-ignored)
 PAPER_NUMBERS = PACKAGE_DIR / "paper_numbers.toml"  # the paper's headline values, with sections
@@ -49,9 +51,11 @@ class MissingInput(FileNotFoundError):
 
     Examples
     --------
-    >>> err = MissingInput("data/student.safetensors", "python -m cabra_models train")
-    >>> str(err)
-    'missing input data/student.safetensors (make it with: python -m cabra_models train)'
+    >>> err = MissingInput("data/student/weights.safetensors",
+    ...                    "python -m cabra_models ship-student runs/student/best.pt")
+    >>> print(err)  # doctest: +NORMALIZE_WHITESPACE
+    missing input data/student/weights.safetensors
+    (make it with: python -m cabra_models ship-student runs/student/best.pt)
     """
 
     def __init__(self, path: str | Path, command: str) -> None:

@@ -8,7 +8,8 @@ A figure is a module ``figures/figN_name.py`` with three functions:
     rollout it needs has not been made, naming the command that makes it.
 ``draw(data) -> matplotlib.figure.Figure``
     Only plots, one ``panel_x(ax, data)`` function per panel, inside
-    :func:`figures.style.figure_style`.
+    :func:`figures.style.figure_style`; the figure is made as ``Figure(...)``, without pyplot, so
+    no matplotlib backend is needed (none is selected).
 ``numbers(data) -> list[figures.numbers.Number]``
     Its headline numbers, each naming the paper's value by ``paper_id`` where there is one.
 
@@ -19,8 +20,9 @@ Adding a figure is one module plus one line in :data:`FIGURES` below::
     from figures.numbers import Number
 
     def prepare(cache_dir=None, refresh=False):
-        path = require(DATA_DIR / "student" / "weights.safetensors",
-                       "python -m cabra_models train --config student")
+        path = require(DATA_DIR / "student" / "weights.safetensors",   # the shipped student
+                       "python -m cabra_models train-student --out runs/student && "
+                       "python -m cabra_models ship-student runs/student/best.pt")
         ...                         # compute, cache under cache_dir, return a dataclass
     def draw(data): ...             # Figure with panel functions
     def numbers(data):
@@ -39,6 +41,16 @@ Examples
 ['fig1']
 >>> select(["fig1"])[0].title
 'Adapter banks as thalamocortical loops'
+
+The input and the paper number that the sketch above names exist:
+
+>>> from figures.numbers import load_paper_numbers
+>>> from figures.paths import DATA_DIR, require
+>>> weights = require(DATA_DIR / "student" / "weights.safetensors", "shipped with the repository")
+>>> weights.relative_to(DATA_DIR).as_posix()
+'student/weights.safetensors'
+>>> "overlap_student_offdiag_mean" in {p["id"] for p in load_paper_numbers()}
+True
 """
 
 from __future__ import annotations

@@ -103,7 +103,13 @@ def test_eigenvalues_agree_with_dsa_metric_float32(seed):
     model.fit()
     ev_pkg = torch.linalg.eigvals(model.A_v.double()).numpy()
     ev = dsa.fit_operator(x, n_delays=2, rank=6).eigenvalues
-    assert matched_gap(ev, ev_pkg) < 1e-6
+    # the package's own float32 rounding, measured against its algorithm run in float64: it depends
+    # on the CPU's float32 kernels (1.26e-6 on seed 2 on an AMD EPYC, under 1e-6 elsewhere); ours
+    # must differ from the float32 result by no more than that rounding does
+    A_64, _, _ = _float64_dsa_metric_operator(x, 2, 6)
+    rounding = matched_gap(np.linalg.eigvals(A_64), ev_pkg)
+    assert rounding < 1e-5  # float32, well conditioned
+    assert matched_gap(ev, ev_pkg) <= rounding + 1e-9
 
 
 # ---------------------------------------------------------------- Procrustes properties

@@ -129,7 +129,8 @@ def _fake_module(monkeypatch, name, prepare):
 def test_make_all_reports_missing_input_and_renders_the_rest(monkeypatch, tmp_path, cache_dir,
                                                               caplog):
     def prepare(cache_dir=None, refresh=False):
-        require(tmp_path / "data" / "student.safetensors", "python -m cabra_models train")
+        require(tmp_path / "data" / "student" / "weights.safetensors",
+                "python -m cabra_models ship-student runs/student/best.pt")
 
     fake = _fake_module(monkeypatch, "fake_figures.figX", prepare)
     specs = [fake, registry.select(["fig1"])[0]]
@@ -144,8 +145,8 @@ def test_make_all_reports_missing_input_and_renders_the_rest(monkeypatch, tmp_pa
     assert (out / "fig1.pdf").read_bytes()[:5] == b"%PDF-"
     assert not list(out.glob("figX.*"))
     text = caplog.text
-    assert "figX" in text and "student.safetensors" in text
-    assert "python -m cabra_models train" in text
+    assert "figX" in text and "student/weights.safetensors" in text
+    assert "python -m cabra_models ship-student runs/student/best.pt" in text
     rows = json.loads((out / "numbers.json").read_text())
     assert any(r["id"] == "fig1_placement_error_motif1" and r["ours"] <= 1e-9 for r in rows)
 
@@ -165,6 +166,23 @@ def test_make_all_exit_zero_when_all_render_and_only_selects(monkeypatch, tmp_pa
     rc = make_all.main(["--out", str(tmp_path), "--quiet", "--format", "png"], registry=[bad, ok])
     assert rc == 1
     assert make_all.main(["--only", "nope", "--quiet"], registry=[ok]) == 2
+
+
+def test_make_all_fast_renders_every_fast_figure(tmp_path):
+    """What CI renders: ``python -m figures.make_all --fast``, through the real registry."""
+    fast = registry.select(fast_only=True)
+    assert fast, "no figure is marked fast: CI would render nothing"
+    out = tmp_path / "out"
+    rc = make_all.main(["--fast", "--out", str(out), "--cache", str(tmp_path / "cache"),
+                        "--quiet"])
+    assert rc == 0
+    md = (out / "numbers.md").read_text()
+    for spec in fast:
+        assert (out / f"{spec.name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert (out / f"{spec.name}.pdf").read_bytes()[:5] == b"%PDF-"
+        assert f"- {spec.name}: rendered" in md
+    slow = {s.name for s in registry.FIGURES} - {s.name for s in fast}
+    assert not [p for p in out.iterdir() if p.stem in slow]
 
 
 def test_registry_modules_have_the_figure_protocol():
