@@ -21,6 +21,8 @@ The cores must be idle: a benchmark timed beside a training run is meaningless.
 from __future__ import annotations
 
 import argparse
+import functools
+import inspect
 import os
 import statistics
 import time
@@ -29,6 +31,20 @@ import numpy as np
 import torch
 
 from cabra_models.arm import STATE_LAYOUT, START_POSTURE, Arm
+from cabra_models.runtime import seeded, torch_settings
+
+
+def _confined(flush_denormal: bool | None = None):
+    """Run a benchmark under its ``threads`` argument (and denormal flushing), restored afterwards."""
+    def wrap(fn):
+        @functools.wraps(fn)
+        def run(*args, **kwargs):
+            bound = inspect.signature(fn).bind(*args, **kwargs)
+            bound.apply_defaults()
+            with torch_settings(threads=bound.arguments["threads"], flush_denormal=flush_denormal):
+                return fn(*args, **kwargs)
+        return run
+    return wrap
 
 
 def _best_of(fn, repeats: int) -> float:
@@ -41,9 +57,9 @@ def _best_of(fn, repeats: int) -> float:
     return min(times), statistics.median(times)
 
 
+@_confined()
 def bench_plant(batch: int = 32, steps: int = 200, threads: int = 2, repeats: int = 5) -> dict[str, float]:
     """Time motornet and our arm on identical work; returns the timings in seconds."""
-    torch.set_num_threads(threads)
     gen = torch.Generator().manual_seed(0)
     U = torch.rand(batch, steps, 6, generator=gen)
     weights = torch.randn(batch, steps, 2, generator=gen)
@@ -99,6 +115,7 @@ def bench_plant(batch: int = 32, steps: int = 200, threads: int = 2, repeats: in
     return results
 
 
+@_confined()
 def bench_teacher(batch: int = 32, movement_steps: int = 260, delay_steps: int = 75, threads: int = 1,
                   repeats: int = 5) -> dict[str, tuple[float, float]]:
     """One teacher training iteration on the longest trials (L = 385 steps by default).
@@ -110,14 +127,13 @@ def bench_teacher(batch: int = 32, movement_steps: int = 260, delay_steps: int =
     drive of the same shape, less the plant) and the teacher's code around it (drive and noise,
     output concatenation, loss, and their autograd).
     """
-    from cabra_models.arm import _step_batch, _step_batch_backward
-    from cabra_models.fused_rnn import fused_closed_loop
+    from cabra_models._kernels.arm_physics import step_batch, step_batch_backward
+    from cabra_models._kernels.teacher_loop import fused_closed_loop
     from cabra_models.tasks import make_batch
     from cabra_models.teacher import Teacher
 
-    torch.set_num_threads(threads)
-    torch.manual_seed(0)
-    teacher = Teacher()
+    with seeded(0):
+        teacher = Teacher()
     opt = torch.optim.Adam(teacher.parameters(), lr=1e-3)
     trials = make_batch("FullReach", batch, movement_steps=movement_steps, delay_steps=delay_steps, seed=0)
     res: dict[str, tuple[float, float]] = {}
@@ -147,12 +163,12 @@ def bench_teacher(batch: int = 32, movement_steps: int = 260, delay_steps: int =
         S = np.empty((L + 1,) + S0.shape, dtype=S0.dtype)
         S[0] = S0
         for t in range(L):
-            _step_batch(S[t], np.ascontiguousarray(U[:, t]), S[t + 1], arm._packed)
+            step_batch(S[t], np.ascontiguousarray(U[:, t]), S[t + 1], arm.packed_params)
         g = np.zeros_like(S0, dtype=np.float64)
         gS, gu = np.empty_like(g), np.empty((batch, 6))
         for t in range(L - 1, -1, -1):
-            _step_batch_backward(S[t].astype(np.float64), np.ascontiguousarray(U[:, t], dtype=np.float64), g, gS,
-                                 gu, arm._packed)
+            step_batch_backward(S[t].astype(np.float64), np.ascontiguousarray(U[:, t], dtype=np.float64), g, gS,
+                                 gu, arm.packed_params)
             g, gS = gS, g
 
     gen = torch.Generator().manual_seed(2)
@@ -161,9 +177,9 @@ def bench_teacher(batch: int = 32, movement_steps: int = 260, delay_steps: int =
     g_states, g_h = torch.randn(batch, L, S0.shape[1], generator=gen), torch.randn(batch, L, H, generator=gen)
 
     def closed_loop_only():
-        W_fb = teacher.W_in[:, -arm.obs_size:]
+        W_fb = teacher.W_in[:, -arm.feedback_size:]
         states, h, _, _ = fused_closed_loop(drive, W_fb, teacher.W_rec, teacher.readout.weight, teacher.readout.bias,
-                                            teacher.config.alpha, arm.reset(batch_size=batch), arm._packed)
+                                            teacher.config.alpha, arm.reset(batch_size=batch), arm.packed_params)
         teacher.zero_grad(set_to_none=True)
         torch.autograd.backward([states, h], [g_states, g_h])
 
@@ -208,21 +224,20 @@ def _report_plant(res: dict[str, tuple[float, float]], batch: int, steps: int, t
         print(f"  {label:<42} {best * 1e3:9.2f} ms ({median * 1e3:.2f}){ratio}")
 
 
+@_confined(flush_denormal=True)  # as training does
 def bench_student(batch: int = 32, steps: int = 300, threads: int = 2, repeats: int = 5,
                   adapters: bool = True) -> dict[str, tuple[float, float]]:
     """Seconds per student training iteration (best, median of ``repeats``) with the fused decoder
-    and with the same selected-adapter step through autograd, and the fused iteration's parts."""
+    and with the plain-autograd reference decoder (every adapter at every step), and the fused
+    iteration's parts."""
     from cabra_models.student import Student, StudentBatch, StudentConfig
 
-    torch.set_num_threads(threads)
-    torch.set_flush_denormal(True)  # as training does
     gen = torch.Generator().manual_seed(0)
-    with torch.random.fork_rng():
-        torch.manual_seed(0)
+    with seeded(0):
         student = Student(StudentConfig(use_adapters=adapters))
     B, L = batch, steps
     data = StudentBatch(obs=torch.rand(B, L, 18, generator=gen), excitation=0.2 * torch.rand(B, L, 6, generator=gen),
-                        task_inputs=torch.rand(B, L, 4, generator=gen), hand=0.1 * torch.rand(B, L + 1, 2, generator=gen),
+                        cues=torch.rand(B, L, 4, generator=gen), hand=0.1 * torch.rand(B, L + 1, 2, generator=gen),
                         task_index=torch.arange(B) % 5, midpoint=torch.full((B,), max(L - 125, L // 2)))
     opt = torch.optim.Adam(student.parameters(), lr=1e-4)
     seeds = iter(range(10 ** 6))
@@ -232,7 +247,8 @@ def bench_student(batch: int = 32, steps: int = 300, threads: int = 2, repeats: 
         t = [time.perf_counter()]
         enc = student.encode(data.obs, data.excitation, generator=torch.Generator().manual_seed(next(seeds)))
         t.append(time.perf_counter())
-        dec = student.decode(data.task_inputs, enc.z, enc.sigma, _impl=impl)
+        decode = student.decode if impl == "fused" else student.decode_reference
+        dec = decode(data.cues, enc.z, enc.sigma)
         t.append(time.perf_counter())
         loss, _ = student.loss(data, enc, dec)
         opt.zero_grad(set_to_none=True)
@@ -245,7 +261,7 @@ def bench_student(batch: int = 32, steps: int = 300, threads: int = 2, repeats: 
             for name, a, b in zip(("encoder forward", "decoder forward", "losses + backward", "optimizer"), t, t[1:]):
                 parts.setdefault(name, []).append(b - a)
 
-    out = {impl: _best_of(lambda: iteration(impl), repeats) for impl in ("fused", "autograd")}
+    out = {impl: _best_of(lambda: iteration(impl), repeats) for impl in ("fused", "reference")}
     out["parts"] = {k: statistics.median(v) for k, v in parts.items()}
     return out
 
@@ -280,9 +296,9 @@ def main(argv: list[str] | None = None) -> None:
         res = bench_student(args.batch, args.steps, args.threads, args.repeats, not args.no_adapters)
         print(f"student iteration: batch {args.batch}, {args.steps} steps, {args.threads} threads, "
               f"{'no adapters' if args.no_adapters else 'K=10 adapters'}")
-        for impl in ("fused", "autograd"):
+        for impl in ("fused", "reference"):
             print(f"  {impl:9s} decoder: best {res[impl][0]:.3f} s, median {res[impl][1]:.3f} s")
-        print(f"  fused / autograd: {res['autograd'][0] / res['fused'][0]:.2f}x faster (best of {args.repeats})")
+        print(f"  fused / reference: {res['reference'][0] / res['fused'][0]:.2f}x faster (best of {args.repeats})")
         print("  fused iteration, median parts: " + ", ".join(f"{k} {v:.3f} s" for k, v in res["parts"].items()))
     elif args.what == "teacher":
         _report_teacher(bench_teacher(args.batch, threads=args.threads, repeats=args.repeats), args.batch,

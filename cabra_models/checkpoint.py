@@ -21,8 +21,8 @@ from typing import Any
 import torch
 from safetensors.torch import load_file, save_file
 
-__all__ = ["CheckpointError", "atomic_write_bytes", "load_checkpoint", "load_shipped", "load_weights",
-           "save_checkpoint", "ship_model", "sha256"]
+__all__ = ["CheckpointError", "atomic_write_bytes", "atomic_write_json", "load_checkpoint", "load_shipped",
+           "load_weights", "save_checkpoint", "ship_model", "sha256", "weights_hash"]
 
 FORMAT_VERSION = 1
 
@@ -37,6 +37,32 @@ def sha256(path: str | Path) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+def weights_hash(model: torch.nn.Module) -> str:
+    """SHA-256 of a model's weights (every state-dict entry: name, dtype, shape and bytes, in order).
+
+    The provenance that rollouts and cached results carry: two models hash equal exactly when
+    their state dicts are equal, however they were loaded.
+
+    Example
+    -------
+    >>> a, b = torch.nn.Linear(2, 3), torch.nn.Linear(2, 3)
+    >>> _ = b.load_state_dict(a.state_dict())
+    >>> weights_hash(a) == weights_hash(b), len(weights_hash(a))
+    (True, 64)
+    """
+    h = hashlib.sha256()
+    for name, value in model.state_dict().items():
+        t = value.detach().cpu().contiguous()
+        h.update(f"{name}:{t.dtype}:{tuple(t.shape)};".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
+def atomic_write_json(path: str | Path, obj: Any) -> None:
+    """Write ``obj`` as indented JSON, atomically (see :func:`atomic_write_bytes`)."""
+    atomic_write_bytes(path, (json.dumps(obj, indent=2) + "\n").encode())
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:

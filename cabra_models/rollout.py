@@ -5,47 +5,29 @@
   inputs), deterministic given a seed.
 * :func:`record_demonstrations` records what the student learns from: teacher rollouts of the
   five compound tasks with a 200-step movement (observations without the rule, muscle
-  commands, hand), reproducible from a seed.
+  commands, hand), reproducible from a seed; :func:`batch_from_demonstrations` makes them the
+  student's batches.
 
 All trials of one dataset share the delay (one fixed ``delay_steps``) so that they share a time
 axis.
 """
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 import torch
 
 from cabra_models import __version__
 from cabra_models.arm import MUSCLE_NAMES
-from cabra_models.tasks import (DELAYS, FULL_TASKS, N_TASK_INPUTS, TrialBatch, compound_batch, direction_grid,
-                                make_batch)
-from cabra_models.teacher import Teacher
+from cabra_models.checkpoint import weights_hash
+from cabra_models.tasks import DELAYS, FULL_TASKS, TrialBatch, compound_batch, direction_grid, make_batch
+from cabra_models.student import StudentBatch
+from cabra_models.teacher import INPUT_NAMES, OBSERVATION_CUES, OBSERVATION_SLICE, Teacher
 
-__all__ = ["Demonstrations", "INPUT_NAMES", "OBS_NAMES", "record_demonstrations", "teacher_rollouts"]
-
-RULE_SIZE = 10
-#: the teacher's 28 inputs, in order
-INPUT_NAMES = tuple([f"rule{k}" for k in range(RULE_SIZE)] + ["speed", "go", "target_x", "target_y",
-                    "hand_x", "hand_y"] + [f"length_{m}" for m in MUSCLE_NAMES]
-                    + [f"velocity_{m}" for m in MUSCLE_NAMES])
-#: the 18-dim observation the student reads: the teacher's inputs without the rule
-OBS_NAMES = INPUT_NAMES[RULE_SIZE:]
-
-
-def _weights_hash(model: torch.nn.Module) -> str:
-    digest = getattr(model, "checkpoint_sha256", None)
-    if digest:
-        return digest
-    h = hashlib.sha256()
-    for k, v in model.state_dict().items():
-        h.update(k.encode())
-        h.update(v.detach().cpu().numpy().tobytes())
-    return h.hexdigest()
-
+__all__ = ["Demonstrations", "batch_from_demonstrations", "group_by_delay", "record_demonstrations",
+           "teacher_rollouts"]
 
 def _seeded(seed: int, *keys: int) -> torch.Generator:
     return torch.Generator().manual_seed(int(np.random.SeedSequence([seed, *keys]).generate_state(1)[0]))
@@ -122,7 +104,7 @@ def teacher_rollouts(teacher: Teacher, tasks: Sequence[str], *, directions: Sequ
                 "repeat": np.arange(R), "time": np.arange(n_time) * teacher.arm.dt,
                 "unit": np.arange(H), "muscle": list(MUSCLE_NAMES), "xy": ["x", "y"],
                 "input": list(INPUT_NAMES)},
-        attrs={"model": "teacher", "checkpoint_hash": _weights_hash(teacher), "seed": int(seed),
+        attrs={"model": "teacher", "checkpoint_hash": weights_hash(teacher), "seed": int(seed),
                "cabra_version": __version__, "dt": float(teacher.arm.dt), "delay_steps": int(delay_steps),
                "noise": int(noise),
                "time_convention": "sample 0 is the reset; sample t+1 follows step t, whose inputs and "
@@ -139,7 +121,7 @@ class Demonstrations:
 
         obs         (N, L, 18)  what the teacher read at each step, without the rule:
                                 speed, go cue, visual target (2), fingertip (2), lengths (6), velocities (6)
-        task_inputs (N, L, 4)   the task part of obs (speed, go cue, visual target): the decoder's
+        cues       (N, L, 4)   the task part of obs (speed, go cue, visual target): the decoder's
                                 task inputs in closed loop
         excitation  (N, L, 6)   the teacher's muscle commands
         hand        (N, L+1, 2) the teacher's hand, reset sample first
@@ -152,7 +134,7 @@ class Demonstrations:
     go_step: int  # first movement step
     midpoint: int  # step at the turn of the movement (the student's boundary prior is centred here)
     obs: torch.Tensor
-    task_inputs: torch.Tensor
+    cues: torch.Tensor
     excitation: torch.Tensor
     hand: torch.Tensor
     direction: torch.Tensor
@@ -188,10 +170,44 @@ def record_demonstrations(teacher: Teacher, *, tasks: Sequence[str] = FULL_TASKS
         for D in delays:
             batch: TrialBatch = compound_batch(name, None, delay_steps=D, directions=np.repeat(phis, repeats))
             roll = teacher.rollout(batch, noise=noise, generator=_seeded(seed, k, D))
-            obs = roll.inputs[..., RULE_SIZE:].contiguous()
+            obs = roll.inputs[..., OBSERVATION_SLICE].contiguous()
             out[name, D] = Demonstrations(
                 task=name, task_index=FULL_TASKS.index(name), delay_steps=D, go_step=batch.go_step,
-                midpoint=batch.midpoint, obs=obs, task_inputs=obs[..., : N_TASK_INPUTS - RULE_SIZE].clone(),
+                midpoint=batch.midpoint, obs=obs, cues=obs[..., OBSERVATION_CUES].clone(),
                 excitation=roll.excitation.contiguous(), hand=roll.hand.contiguous(),
                 direction=batch.direction.clone())
     return out
+
+
+def batch_from_demonstrations(demos, index: np.ndarray | torch.Tensor | None = None) -> StudentBatch:
+    """A :class:`~cabra_models.student.StudentBatch` from one :class:`Demonstrations` (or several
+    sharing a delay, concatenated), optionally the rows ``index``.
+
+    Example
+    -------
+    >>> from cabra_models.teacher import TeacherConfig
+    >>> demos = record_demonstrations(Teacher(TeacherConfig(n_hidden=8)), tasks=["FullReach"], delays=[25])
+    >>> batch_from_demonstrations(demos["FullReach", 25], [0, 3]).obs.shape
+    torch.Size([2, 275, 18])
+    """
+    group = list(demos) if isinstance(demos, (list, tuple)) else [demos]
+    if len({d.n_steps for d in group}) != 1:
+        raise ValueError(f"demonstrations to batch must share their length, got {sorted({d.n_steps for d in group})}")
+    cat = lambda name: torch.cat([getattr(d, name) for d in group], 0)  # noqa: E731
+    n = [d.obs.shape[0] for d in group]
+    batch = dict(obs=cat("obs"), excitation=cat("excitation"), cues=cat("cues"), hand=cat("hand"),
+                 task_index=torch.cat([torch.full((k,), d.task_index, dtype=torch.long) for k, d in zip(n, group)]),
+                 midpoint=torch.cat([torch.full((k,), d.midpoint, dtype=torch.long) for k, d in zip(n, group)]))
+    if index is not None:
+        idx = torch.as_tensor(np.asarray(index), dtype=torch.long)
+        batch = {k: v.index_select(0, idx) for k, v in batch.items()}
+    return StudentBatch(**batch)
+
+
+def group_by_delay(demos: Mapping) -> dict[int, list]:
+    """Demonstrations keyed by (task, delay) as lists sharing a delay (and so a time axis): delay ->
+    [demonstrations in FULL_TASKS order], delays ascending."""
+    groups: dict[int, list] = {}
+    for (task, D), d in sorted(demos.items(), key=lambda kv: (kv[0][1], FULL_TASKS.index(kv[0][0]))):
+        groups.setdefault(D, []).append(d)
+    return groups

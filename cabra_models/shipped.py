@@ -1,18 +1,21 @@
 """The models shipped in ``data/``: export from a training checkpoint, load with checksums verified.
 
+This module is the one place that knows where ``data/`` is (:data:`DATA_DIR`).
+
 ``data/teacher/`` holds ``weights.safetensors``, ``config.json`` (the model config, the training
 schedule, the iteration and the held-out evaluation it shipped with), ``history.json`` (held-out
 hand L1 per task over iterations, training loss) and ``manifest.json`` (SHA-256 of each file).
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from cabra_models.checkpoint import load_checkpoint, load_shipped, load_weights, ship_model
 from cabra_models.teacher import Teacher, TeacherConfig
 
 __all__ = ["DATA_DIR", "STUDENT_DIR", "TEACHER_DIR", "load_student", "load_student_snapshot", "load_teacher",
-           "ship_student", "ship_teacher", "student_snapshots"]
+           "ship_student", "ship_teacher", "shipped_info", "student_snapshots"]
 
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 TEACHER_DIR = DATA_DIR / "teacher"
@@ -25,7 +28,8 @@ def ship_teacher(checkpoint: str | Path, dest: str | Path = TEACHER_DIR) -> Path
     The held-out evaluation is recomputed here, so the shipped numbers are those of the shipped
     weights (a test reloads them and checks).
     """
-    from cabra_models.train import evaluate_teacher, load_teacher_checkpoint
+    from cabra_models.evaluate import evaluate_teacher
+    from cabra_models.training.teacher import load_teacher_checkpoint
 
     payload = load_checkpoint(checkpoint, kind="teacher")
     teacher = load_teacher_checkpoint(checkpoint)
@@ -35,20 +39,28 @@ def ship_teacher(checkpoint: str | Path, dest: str | Path = TEACHER_DIR) -> Path
                             "evaluation": evaluation})
 
 
+def shipped_info(folder: str | Path) -> dict:
+    """A shipped model's ``config.json``: its config, schedule, iteration and shipped evaluation.
+
+    Example
+    -------
+    >>> shipped_info(STUDENT_DIR)["evaluation"]["mean"] < 0.01
+    True
+    """
+    return json.loads((Path(folder) / "config.json").read_text())
+
+
 def load_teacher(folder: str | Path = TEACHER_DIR) -> Teacher:
     """The shipped teacher, rebuilt from its stored config; checksums are verified first.
 
     Example
     -------
-    >>> teacher = load_teacher()            # doctest: +SKIP
-    >>> teacher.config.n_hidden             # doctest: +SKIP
+    >>> teacher = load_teacher()
+    >>> teacher.config.n_hidden
     256
     """
-    info, weights, digest = load_shipped(folder, kind="teacher")
-    teacher = load_weights(Teacher(TeacherConfig(**info["config"])), weights, folder)
-    teacher.checkpoint_sha256 = digest
-    teacher.shipped_info = info
-    return teacher
+    info, weights, _ = load_shipped(folder, kind="teacher")
+    return load_weights(Teacher(TeacherConfig(**info["config"])), weights, folder)
 
 
 def ship_student(checkpoint: str | Path, dest: str | Path = STUDENT_DIR, *, snapshots: bool = True) -> Path:
@@ -60,14 +72,12 @@ def ship_student(checkpoint: str | Path, dest: str | Path = STUDENT_DIR, *, snap
     size; the Figure 4 quantities were computed from the float32 weights during training and are in
     the history) and listed (with checksums) in ``snapshots.json``.
     """
-    import json
-
     import torch
     from safetensors.torch import load_file, save_file
 
     from cabra_models.checkpoint import atomic_write_bytes, sha256
-    from cabra_models.student import evaluate_student
-    from cabra_models.train_student import load_demonstrations, load_student_checkpoint
+    from cabra_models.evaluate import evaluate_student
+    from cabra_models.training.student import load_demonstrations, load_student_checkpoint
 
     checkpoint = Path(checkpoint)
     payload = load_checkpoint(checkpoint, kind="student")
@@ -97,17 +107,17 @@ def load_student(folder: str | Path = STUDENT_DIR):
 
     Example
     -------
-    >>> student = load_student()                              # doctest: +SKIP
-    >>> student.shipped_info["evaluation"]["mean"]            # doctest: +SKIP
-    0.0094
+    >>> student = load_student()
+    >>> student.config.n_codes, student.training
+    (10, False)
+    >>> round(shipped_info(STUDENT_DIR)["evaluation"]["mean"], 4)
+    0.0035
     """
     from cabra_models.student import Student, StudentConfig
 
-    info, weights, digest = load_shipped(folder, kind="student")
+    info, weights, _ = load_shipped(folder, kind="student")
     student = load_weights(Student(StudentConfig(**info["config"])), weights, folder)
     student.eval()
-    student.checkpoint_sha256 = digest
-    student.shipped_info = info
     return student
 
 
@@ -122,12 +132,10 @@ def load_student_snapshot(iteration: int, folder: str | Path = STUDENT_DIR):
 
     Example
     -------
-    >>> sorted(student_snapshots())[:2]                      # doctest: +SKIP
-    [1000, 2000]
-    >>> early = load_student_snapshot(1000)                  # doctest: +SKIP
+    >>> sorted(student_snapshots())
+    [1000]
+    >>> early = load_student_snapshot(1000)
     """
-    import json
-
     import torch
     from safetensors.torch import load_file
 

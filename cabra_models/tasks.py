@@ -25,12 +25,11 @@ applies that one-step lag to the task inputs.
 Example
 -------
 >>> batch = make_batch("Figure8", movement_steps=200, delay_steps=50, directions=[0.0, 1.0])
->>> batch.inputs_task.shape, batch.target.shape, batch.midpoint
+>>> batch.task_inputs.shape, batch.target.shape, batch.midpoint
 (torch.Size([2, 300, 14]), torch.Size([2, 301, 2]), 175)
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Callable, Iterator, Sequence
 
@@ -40,7 +39,8 @@ import torch
 from cabra_models.arm import START_POSTURE, fingertip
 
 __all__ = [
-    "COMPOUND_STEPS", "DELAYS", "FULL_TASKS", "HOLD_STEPS", "N_TASK_INPUTS", "OOD_SEGMENT_STEPS",
+    "COMPOUND_STEPS", "CUE_SLICE", "DELAYS", "FULL_TASKS", "GO_COLUMN", "HOLD_STEPS", "N_CUES", "N_RULES",
+    "N_TASK_INPUTS", "OOD_SEGMENT_STEPS", "RULE_SLICE", "SPEED_COLUMN", "TARGET_SLICE", "TASK_INPUT_NAMES",
     "OOD_TARGETS", "REACH_RADIUS", "STABLE_STEPS", "TASKS", "TASK_NAMES", "X0", "TaskSpec",
     "TrialBatch", "compound_batch", "direction_grid", "eval_batches", "get_task", "make_batch",
     "ood_batch", "ood_path", "sample_training_batch", "task_probabilities",
@@ -52,7 +52,16 @@ DELAYS = (25, 50, 75)
 REACH_RADIUS = 0.25  # m, home to reach target
 COMPOUND_STEPS = 200  # the student's movement: 100 steps out, 100 back
 OOD_SEGMENT_STEPS = 50
-N_TASK_INPUTS = 14  # rule one-hot (10), speed, go cue, visual target (2)
+#: Columns of a trial's task inputs (B, L, 14): the rule one-hot, then the cues that every
+#: network reads (the student's decoder reads the cues only, never the rule)
+N_RULES = 10
+RULE_SLICE = slice(0, N_RULES)
+SPEED_COLUMN, GO_COLUMN = N_RULES, N_RULES + 1
+TARGET_SLICE = slice(N_RULES + 2, N_RULES + 4)  # the visual target (x, y)
+CUE_SLICE = slice(N_RULES, N_RULES + 4)  # speed, go cue, visual target (2)
+N_CUES = CUE_SLICE.stop - CUE_SLICE.start
+N_TASK_INPUTS = N_RULES + N_CUES
+TASK_INPUT_NAMES = tuple([f"rule{k}" for k in range(N_RULES)] + ["speed", "go", "target_x", "target_y"])
 X0 = fingertip(np.asarray(START_POSTURE))  # (2,) home position, ~(-0.244, 0.299) m
 
 
@@ -231,7 +240,7 @@ class TrialBatch:
     """
 
     task: str
-    inputs_task: torch.Tensor  # (B, L, 14): rule one-hot (10), speed, go cue, visual target (2)
+    task_inputs: torch.Tensor  # (B, L, 14): rule one-hot (10), speed, go cue, visual target (2)
     target: torch.Tensor  # (B, L+1, 2): hand target at reset, then after each step
     path: torch.Tensor  # (B, T, 2): the movement path, target[:, D+26 : D+26+T]
     rule: torch.Tensor  # (B,) int64
@@ -243,7 +252,7 @@ class TrialBatch:
     @property
     def n_steps(self) -> int:
         """L, the number of steps."""
-        return self.inputs_task.shape[1]
+        return self.task_inputs.shape[1]
 
     @property
     def go_step(self) -> int:
@@ -270,7 +279,7 @@ class TrialBatch:
     @property
     def inputs_as_read(self) -> torch.Tensor:
         """(B, L, 14) task inputs as the network reads them: row max(k-1, 0) at step k."""
-        return torch.cat([self.inputs_task[:, :1], self.inputs_task[:, :-1]], dim=1)
+        return torch.cat([self.task_inputs[:, :1], self.task_inputs[:, :-1]], dim=1)
 
 
 def _trial(name, rule, full, local_path, visual_index, phi, movement_steps, delay_steps,
@@ -286,9 +295,9 @@ def _trial(name, rule, full, local_path, visual_index, phi, movement_steps, dela
     inputs = np.zeros((B, L, N_TASK_INPUTS))
     if rule >= 0:
         inputs[:, :, rule] = 1.0
-    inputs[:, STABLE_STEPS:, 10] = 1.0 - T / (300 if full else 150)
-    inputs[:, go:, 11] = 1.0
-    inputs[:, STABLE_STEPS:, 12:] = visual[:, None]
+    inputs[:, STABLE_STEPS:, SPEED_COLUMN] = 1.0 - T / (300 if full else 150)
+    inputs[:, go:, GO_COLUMN] = 1.0
+    inputs[:, STABLE_STEPS:, TARGET_SLICE] = visual[:, None]
     target = np.concatenate([np.repeat(path[:, :1], go + 1, 1), path,
                              np.repeat(path[:, -1:], HOLD_STEPS, 1)], axis=1)  # (B, L+1, 2)
     as_t = lambda a: torch.as_tensor(a, dtype=dtype)  # noqa: E731
@@ -313,7 +322,7 @@ def make_batch(task: str | TaskSpec, batch_size: int | None = None, *, movement_
     Example
     -------
     >>> b = make_batch("HalfReach", 4, movement_steps=90, delay_steps=25, seed=0)
-    >>> b.inputs_task.shape, b.target.shape, b.path.shape
+    >>> b.task_inputs.shape, b.target.shape, b.path.shape
     (torch.Size([4, 165, 14]), torch.Size([4, 166, 2]), torch.Size([4, 90, 2]))
     """
     spec = get_task(task)
@@ -358,7 +367,7 @@ def sample_training_batch(seed: int | np.random.Generator | None, batch_size: in
     -------
     >>> rng = np.random.default_rng(0)
     >>> b = sample_training_batch(rng)
-    >>> b.inputs_task.shape[0], b.delay_steps in DELAYS
+    >>> b.task_inputs.shape[0], b.delay_steps in DELAYS
     (32, True)
     """
     rng = np.random.default_rng(seed)
@@ -451,6 +460,7 @@ def ood_batch(name: str, directions: Sequence[float], *, delay_steps: int = 50,
 
     Example
     -------
+    >>> import math
     >>> ood_batch("butterfly", [math.pi / 2]).target.shape
     torch.Size([1, 301, 2])
     """

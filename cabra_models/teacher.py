@@ -35,11 +35,23 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from cabra_models.arm import OBS_SIZE, STATE_LAYOUT, Arm
-from cabra_models.fused_rnn import fused_closed_loop
-from cabra_models.tasks import N_TASK_INPUTS, TrialBatch
+from cabra_models._kernels.teacher_loop import fused_closed_loop
+from cabra_models.arm import FEEDBACK_NAMES, STATE_LAYOUT, Arm
+from cabra_models.tasks import N_CUES, N_RULES, N_TASK_INPUTS, TASK_INPUT_NAMES, TrialBatch
 
-__all__ = ["Teacher", "TeacherConfig", "TeacherRollout", "hand_l1"]
+__all__ = ["INPUT_NAMES", "N_INPUTS", "OBSERVATION_CUES", "OBSERVATION_FEEDBACK", "OBSERVATION_NAMES",
+           "OBSERVATION_SIZE", "OBSERVATION_SLICE", "Teacher", "TeacherConfig", "TeacherRollout", "hand_l1"]
+
+#: the teacher's 28 inputs, in order: the trial's task inputs (rule, cues), then the arm's feedback
+INPUT_NAMES = TASK_INPUT_NAMES + FEEDBACK_NAMES
+N_INPUTS = len(INPUT_NAMES)
+#: the teacher's inputs without the rule (cues, feedback): the 18 observations the student reads
+OBSERVATION_SLICE = slice(N_RULES, N_INPUTS)
+OBSERVATION_NAMES = INPUT_NAMES[OBSERVATION_SLICE]
+OBSERVATION_SIZE = len(OBSERVATION_NAMES)
+#: the columns of an observation: the cues (speed, go cue, visual target), then the feedback
+OBSERVATION_CUES = slice(0, N_CUES)
+OBSERVATION_FEEDBACK = slice(N_CUES, OBSERVATION_SIZE)
 
 
 @dataclass
@@ -59,7 +71,7 @@ class TeacherConfig:
 
     @property
     def n_inputs(self) -> int:
-        return N_TASK_INPUTS + OBS_SIZE
+        return N_INPUTS
 
 
 @dataclass
@@ -106,7 +118,7 @@ class Teacher(nn.Module):
         task_inputs : tensor (B, L, 14), optional
             Replaces the batch's task inputs (transfer optimisation feeds soft rule inputs here).
         fused : bool
-            The compiled closed loop of :mod:`cabra_models.fused_rnn` (default), or the plain-torch
+            The compiled closed loop of :mod:`cabra_models._kernels.teacher_loop` (default), or the plain-torch
             step-by-step reference it is tested against.
         """
         cfg, arm = self.config, self.arm
@@ -128,7 +140,7 @@ class Teacher(nn.Module):
         state = arm.reset(batch_size=B, dtype=dtype)
         if fused:
             states, hs, exc, fb = fused_closed_loop(drive, W_fb, self.W_rec, self.readout.weight,
-                                                    self.readout.bias, a, state, arm._packed)
+                                                    self.readout.bias, a, state, arm.packed_params)
             hands, acts = states[..., STATE_LAYOUT["hand"]], states[..., STATE_LAYOUT["a"]]
         else:
             x = torch.zeros(B, H, dtype=dtype)

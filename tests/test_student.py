@@ -6,21 +6,23 @@ import numpy as np
 import pytest
 import torch
 
+from cabra_models._kernels.student_decoder import bf16_matmul_supported, decoder_options
 from cabra_models.arm import Arm
-from cabra_models.fused_student import bf16_matmul_supported
 from cabra_models.checkpoint import CheckpointError, load_checkpoint
-from cabra_models.rollout import Demonstrations
-from cabra_models.student import (EXT, RET, Student, StudentBatch, StudentConfig, adapter_ranks,
-                                  batch_from_demonstrations, evaluate_student, forced_codes)
-from cabra_models.train_student import (StudentTrainConfig, load_demonstrations, load_student_checkpoint,
-                                        train_student)
+from cabra_models.evaluate import EXT, RET, adapter_ranks, evaluate_student, forced_codes
+from cabra_models.rollout import Demonstrations, batch_from_demonstrations
+from cabra_models.runtime import seeded
+from cabra_models.student import Student, StudentBatch, StudentConfig
+from cabra_models.training.student import (StudentTrainConfig, load_demonstrations, load_student_checkpoint,
+                                           train_student)
+from tests.reference_decoder import decode_selected_autograd
 
 TINY = StudentConfig(n_hidden=16, n_codes=4)
 
 
 def _student(cfg=TINY, seed=0):
-    torch.manual_seed(seed)
-    return Student(cfg)
+    with seeded(seed):
+        return Student(cfg)
 
 
 def _demos(tasks=(0, 1), delays=((5, 40), (10, 45)), n=6, seed=0) -> dict:
@@ -43,7 +45,7 @@ def _demos(tasks=(0, 1), delays=((5, 40), (10, 45)), n=6, seed=0) -> dict:
             hand = torch.cat([arm.hand(s0)[:, None], arm.hand(states)], 1)
             out[FULL_TASKS[k], D] = Demonstrations(
                 task=FULL_TASKS[k], task_index=k, delay_steps=D, go_step=5 + D, midpoint=L // 2 + 3, obs=obs,
-                task_inputs=task.clone(), excitation=u, hand=hand, direction=torch.zeros(n))
+                cues=task.clone(), excitation=u, hand=hand, direction=torch.zeros(n))
     return out
 
 
@@ -76,9 +78,9 @@ def test_input_errors_name_expected_and_got(batch):
     with pytest.raises(ValueError, match=r"obs: expected \(batch, time, 18\), got shape \(2, 3, 17\)"):
         student.encode(torch.zeros(2, 3, 17), torch.zeros(2, 3, 6))
     with pytest.raises(ValueError, match="z: expected shape"):
-        student.decode(batch.task_inputs, torch.zeros(1, 2, 4), torch.zeros(batch.obs.shape[:2]))
+        student.decode(batch.cues, torch.zeros(1, 2, 4), torch.zeros(batch.obs.shape[:2]))
     with pytest.raises(ValueError, match="StudentBatch.hand: expected shape"):
-        StudentBatch(obs=batch.obs, excitation=batch.excitation, task_inputs=batch.task_inputs,
+        StudentBatch(obs=batch.obs, excitation=batch.excitation, cues=batch.cues,
                      hand=batch.hand[:, :-1], task_index=batch.task_index, midpoint=batch.midpoint)
     with pytest.raises(ValueError, match="residual_form"):
         StudentConfig(residual_form="sum")
@@ -110,7 +112,7 @@ def test_decoder_equals_an_lstmcell_closed_loop_when_adapters_are_zero(batch, st
     z = torch.zeros(B, 2, 4, dtype=torch.float64)
     z[:, 0, 1] = z[:, 1, 2] = 1
     sigma = (torch.arange(L) >= 20).double().expand(B, L)
-    dec = student.decode(batch.task_inputs.double(), z, sigma)
+    dec = student.decode(batch.cues.double(), z, sigma)
     cell = torch.nn.LSTMCell(16, 16).double()
     cell.weight_ih.data, cell.weight_hh.data = student.core.weight_ih_l0.data, student.core.weight_hh_l0.data
     cell.bias_ih.data, cell.bias_hh.data = student.core.bias_ih_l0.data, student.core.bias_hh_l0.data
@@ -120,7 +122,7 @@ def test_decoder_equals_an_lstmcell_closed_loop_when_adapters_are_zero(batch, st
     hands = [arm.hand(s)]
     with torch.no_grad():
         for t in range(L):
-            obs = torch.cat([batch.task_inputs[:, t].double(), arm.observe(s)], -1)
+            obs = torch.cat([batch.cues[:, t].double(), arm.observe(s)], -1)
             h, c = cell(student.dec_in((obs - shift) / scale), (h, c))
             s = arm.step(s, torch.sigmoid(student.readout(h)))
             hands.append(arm.hand(s))
@@ -151,12 +153,12 @@ def test_residual_forms_differ_as_specified(batch):
     perturb = _student(StudentConfig(n_hidden=16, n_codes=4, residual_form="perturb"))
     accum = _student(StudentConfig(n_hidden=16, n_codes=4, residual_form="accumulate"))
     with torch.no_grad():
-        a, p = accum.decode(batch.task_inputs, z, sigma), perturb.decode(batch.task_inputs, z, sigma)
+        a, p = accum.decode(batch.cues, z, sigma), perturb.decode(batch.cues, z, sigma)
     assert (a.hidden - p.hidden).abs().max() > 1e-3
     # accumulate: h~_t - h~_{t-1} is the adapter perturbation alone; with zero adapters h~ stays 0
     with torch.no_grad():
         accum.adapter_out.zero_()
-        a0 = accum.decode(batch.task_inputs, z, sigma)
+        a0 = accum.decode(batch.cues, z, sigma)
     assert torch.all(a0.hidden == 0)
     torch.testing.assert_close(a0.excitation, torch.sigmoid(accum.readout.bias).expand(B, L, 6))
 
@@ -175,7 +177,7 @@ def test_decoder_pass_leaves_the_recurrence_alone(batch, detach):
     student = _student(StudentConfig(n_hidden=16, n_codes=4, detach_recurrence=detach))
     enc = student.encode(batch.obs, batch.excitation, generator=torch.Generator().manual_seed(0))
     z, sigma = enc.z.detach().requires_grad_(True), enc.sigma.detach()
-    dec = student.decode(batch.task_inputs, z, sigma)
+    dec = student.decode(batch.cues, z, sigma)
     g = _grads(student, (dec.hand - batch.hand).abs().mean() + dec.hidden.abs().mean())
     for name in RECURRENT:
         assert (g[name] == 0) == detach, name
@@ -194,12 +196,12 @@ def test_decoder_pass_leaves_the_recurrence_alone(batch, detach):
 def test_gradient_flows_back_through_time(batch):
     student = _student()
     B, L = batch.obs.shape[:2]
-    task_inputs = batch.task_inputs.clone().requires_grad_(True)
+    cues = batch.cues.clone().requires_grad_(True)
     z = torch.zeros(B, 2, 4)
     z[:, 0, 0] = z[:, 1, 2] = 1
-    dec = student.decode(task_inputs, z, (torch.arange(L) >= 20).float().expand(B, L))
+    dec = student.decode(cues, z, (torch.arange(L) >= 20).float().expand(B, L))
     dec.hand[:, -1].sum().backward()
-    assert task_inputs.grad[:, 5].abs().sum() > 0  # step 5's inputs reach the last hand sample
+    assert cues.grad[:, 5].abs().sum() > 0  # step 5's inputs reach the last hand sample
 
 
 def test_sparse_evaluation_path_equals_the_dense_one(batch):
@@ -208,9 +210,9 @@ def test_sparse_evaluation_path_equals_the_dense_one(batch):
     z = torch.zeros(B, 2, 4)
     z[:, 0, 1], z[:B // 2, 1, 2], z[B // 2:, 1, 3] = 1, 1, 1
     sigma = (torch.arange(L) >= 17).float().expand(B, L)
-    dense = student.decode(batch.task_inputs, z, sigma)  # grad enabled: every adapter, weighted
+    dense = student.decode(batch.cues, z, sigma)  # grad enabled: every adapter, weighted
     with torch.no_grad():
-        sparse = student.decode(batch.task_inputs, z, sigma)  # only the active adapter per row
+        sparse = student.decode(batch.cues, z, sigma)  # only the active adapter per row
     torch.testing.assert_close(sparse.hand, dense.hand.detach(), rtol=0, atol=1e-5)
     torch.testing.assert_close(sparse.hidden, dense.hidden.detach(), rtol=0, atol=1e-5)
 
@@ -297,7 +299,7 @@ def test_resume_with_a_new_schedule_uses_it(tmp_path, demos, caplog):
 
 
 def test_non_finite_loss_stops_training(tmp_path, demos):
-    from cabra_models.train import NonFiniteLoss
+    from cabra_models.training.loop import NonFiniteLoss
 
     bad = {k: Demonstrations(**{**v.__dict__, "hand": v.hand * float("nan")}) for k, v in demos.items()}
     with pytest.raises(NonFiniteLoss, match="iteration 0"):
@@ -355,10 +357,15 @@ def test_adapter_ranks_are_bounded(demos):
     assert 1 <= r["adapter_mean"] <= 16 and 1 <= r["core_mean"] <= 16 and r["union_mean"] >= r["adapter_mean"]
 
 
-def _decoder_grads(student, batch, impl, **kw):
+DECODERS = {"fused": lambda s: s.decode, "dense": lambda s: s.decode_reference,
+            "autograd": lambda s: lambda *a: decode_selected_autograd(s, *a)}
+
+
+def _decoder_grads(student, batch, impl, code_grad_tol=None):
     enc = student.encode(batch.obs.double(), batch.excitation.double(), generator=torch.Generator().manual_seed(3))
     assert enc.sigma.requires_grad and enc.z.requires_grad
-    dec = student.decode(batch.task_inputs.double(), enc.z, enc.sigma, _impl=impl, **kw)
+    with decoder_options(code_grad_tol=code_grad_tol):
+        dec = DECODERS[impl](student)(batch.cues.double(), enc.z, enc.sigma)
     loss = ((dec.hand - batch.hand.double()).abs().mean() + dec.excitation.square().mean()
             + dec.hidden.abs().mean() + dec.activation.square().mean())
     student.zero_grad(set_to_none=True)
@@ -375,7 +382,7 @@ def test_selected_adapter_paths_have_the_dense_gradients(batch, form, impl, deta
     gradient must equal running all K adapters at every step through autograd."""
     student = _student(StudentConfig(n_hidden=16, n_codes=4, residual_form=form,
                                      detach_recurrence=detach)).double()
-    dec_fast, fast = _decoder_grads(student, batch, impl, _code_grad_tol=0.0)
+    dec_fast, fast = _decoder_grads(student, batch, impl, code_grad_tol=0.0)
     dec_dense, dense = _decoder_grads(student, batch, "dense")
     torch.testing.assert_close(dec_fast.hand, dec_dense.hand, rtol=0, atol=1e-12)
     torch.testing.assert_close(dec_fast.hidden, dec_dense.hidden, rtol=0, atol=1e-12)
@@ -389,7 +396,7 @@ def test_selected_adapter_paths_have_the_dense_gradients(batch, form, impl, deta
 def test_fused_code_gradient_tolerance_changes_the_gradient_negligibly(batch):
     """The default skips code-gradient terms whose segment weight is below 1e-7."""
     student = _student().double()
-    _, exact = _decoder_grads(student, batch, "fused", _code_grad_tol=0.0)
+    _, exact = _decoder_grads(student, batch, "fused", code_grad_tol=0.0)
     _, fast = _decoder_grads(student, batch, "fused")
     for name in exact:
         assert (fast[name] - exact[name]).abs().max() <= 1e-6 * exact[name].abs().max() + 1e-15, name
@@ -402,7 +409,8 @@ def test_bfloat16_gradient_products_stay_close_to_float32(batch):
     grads = []
     for low in (False, True):
         enc = student.encode(batch.obs, batch.excitation, generator=torch.Generator().manual_seed(3))
-        dec = student.decode(batch.task_inputs, enc.z, enc.sigma, _grad_bf16=low)
+        with decoder_options(grad_bf16=low):
+            dec = student.decode(batch.cues, enc.z, enc.sigma)
         loss = (dec.hand - batch.hand).abs().mean() + dec.excitation.square().mean()
         student.zero_grad(set_to_none=True)
         loss.backward()
@@ -420,7 +428,7 @@ def test_bfloat16_gradient_products_stay_close_to_float32(batch):
                                     dict(n_codes=1, phase_split=False)], ids=["no-adapters", "one-code"])
 def test_fused_decoder_matches_autograd_in_the_ablations(batch, config):
     student = _student(StudentConfig(n_hidden=16, **{"n_codes": 4, **config})).double()
-    dec_fast, fast = _decoder_grads(student, batch, "fused", _code_grad_tol=0.0)
+    dec_fast, fast = _decoder_grads(student, batch, "fused", code_grad_tol=0.0)
     dec_ref, ref = _decoder_grads(student, batch, "dense")
     torch.testing.assert_close(dec_fast.hand, dec_ref.hand, rtol=0, atol=1e-12)
     assert fast.keys() == ref.keys()
@@ -435,12 +443,10 @@ def test_fused_evaluation_path_records_the_core(batch):
     z[:, 0, 1], z[:B // 2, 1, 2], z[B // 2:, 1, 3] = 1, 1, 1
     sigma = (torch.arange(L) >= 17).float().expand(B, L)
     with torch.no_grad():
-        fused = student.decode(batch.task_inputs, z, sigma, record_core=True)
-        ref = student.decode(batch.task_inputs, z, sigma, record_core=True, _impl="dense")
+        fused = student.decode(batch.cues, z, sigma, record_core=True)
+        ref = student.decode_reference(batch.cues, z, sigma, record_core=True)
     torch.testing.assert_close(fused.core, ref.core, rtol=0, atol=1e-5)
     torch.testing.assert_close(fused.hand, ref.hand, rtol=0, atol=1e-5)
-    with pytest.raises(ValueError, match="_impl"):
-        student.decode(batch.task_inputs, z, sigma, _impl="fast")
 
 
 def test_ship_and_load_reproduce_the_shipped_evaluation(tmp_path, demos):
@@ -474,12 +480,12 @@ def test_ship_and_load_reproduce_the_shipped_evaluation(tmp_path, demos):
 
 
 def test_cli_flags_reach_the_configs(tmp_path, monkeypatch):
-    import cabra_models.train_student as ts
-    from cabra_models.__main__ import main
+    import cabra_models.training.student as ts
+    from cabra_models.cli import main
 
     seen = {}
     monkeypatch.setattr(ts, "train_student", lambda out, teacher, **kw: seen.update(kw, teacher=teacher))
-    monkeypatch.setattr("cabra_models.__main__._teacher_from", lambda path: "teacher")
+    monkeypatch.setattr("cabra_models.cli._teacher_from", lambda path: "teacher")
     assert main(["-q", "train-student", "--out", str(tmp_path), "--iterations", "7", "--demo-noise", "true",
                  "--model-residual-form", "accumulate", "--model-use-adapters", "false", "--model-diayn", "0"]) == 0
     assert seen["train_config"].iterations == 7 and seen["train_config"].demo_noise is True
@@ -501,5 +507,82 @@ def test_shipped_student_reproduces_its_shipped_evaluation():
                                     directions=direction_grid("test"), seed=1)
     ours = evaluate_student(load_student(), heldout)
     for task in ("FullReach", "Figure8"):
-        assert ours["tasks"][task]["hand_l1"] == pytest.approx(shipped["tasks"][task]["hand_l1"], rel=1e-5)
+        # the shipped value was computed on another CPU; float32 kernels differ between CPUs, and
+        # over a 300-step closed loop that moved Figure8 by 2.3e-7 m (an AMD EPYC against the
+        # shipping machine); the same code on one machine reproduces it bit for bit
+        assert ours["tasks"][task]["hand_l1"] == pytest.approx(shipped["tasks"][task]["hand_l1"], abs=1e-6)
         assert list(ours["tasks"][task]["code_pair"]) == shipped["tasks"][task]["code_pair"]
+
+
+def test_cli_refuses_flags_the_student_does_not_use(tmp_path, capsys):
+    from cabra_models.cli import main
+
+    for flags in (["--task-weights", "Figure8=1"], ["--curriculum", "0.5"], ["--tasks-per-step", "2"]):
+        with pytest.raises(SystemExit) as exit_:
+            main(["-q", "train-student", "--out", str(tmp_path / "run"), *flags])
+        assert exit_.value.code == 2
+        assert "unrecognized arguments" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # a bad value names the field
+        main(["-q", "train-student", "--out", str(tmp_path / "run"), "--model-residual-form", "sideways"])
+    assert "residual_form" in capsys.readouterr().err
+
+
+def test_cli_refuses_model_flags_on_resume(tmp_path, demos, capsys):
+    from cabra_models.cli import main
+
+    tc = StudentTrainConfig(**{**SCHEDULE, "iterations": 2})
+    train_student(tmp_path / "run", model_config=TINY, train_config=tc, data=_data(demos), progress=False)
+    with pytest.raises(SystemExit):
+        main(["-q", "train-student", "--out", str(tmp_path / "run"), "--resume", "--model-diayn", "0"])
+    assert "keeps its model" in capsys.readouterr().err
+
+
+def test_run_folder_has_a_readable_config(tmp_path, demos):
+    import json
+
+    tc = StudentTrainConfig(**{**SCHEDULE, "iterations": 2})
+    train_student(tmp_path / "run", model_config=TINY, train_config=tc, data=_data(demos), progress=False)
+    cfg = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert cfg["kind"] == "student" and cfg["train"]["iterations"] == 2
+    assert StudentConfig(**cfg["model"]) == TINY and StudentTrainConfig(**cfg["train"]) == tc
+
+
+def test_an_error_inside_a_step_is_not_called_a_non_finite_loss(tmp_path, demos, monkeypatch):
+    from cabra_models.training.loop import NonFiniteLoss
+
+    def broken(self, batch, enc, dec):
+        raise ValueError("a bug in the loss")
+
+    monkeypatch.setattr(Student, "loss", broken)
+    with pytest.raises(ValueError, match="a bug in the loss") as err:
+        train_student(tmp_path, model_config=TINY, train_config=StudentTrainConfig(**SCHEDULE), data=_data(demos),
+                      progress=False)
+    assert not isinstance(err.value, NonFiniteLoss)
+
+
+def test_training_leaves_the_callers_torch_settings_alone(tmp_path, demos):
+    torch.manual_seed(123)
+    rng_before, threads_before = torch.random.get_rng_state(), torch.get_num_threads()
+    tc = StudentTrainConfig(**{**SCHEDULE, "iterations": 2, "threads": 1 if threads_before > 1 else 2})
+    train_student(tmp_path / "run", model_config=TINY, train_config=tc, data=_data(demos), progress=False)
+    assert torch.get_num_threads() == threads_before
+    assert torch.equal(torch.random.get_rng_state(), rng_before)
+    tiny = torch.tensor([1e-40])  # denormal flushing is off again
+    assert float(tiny * 1.0) != 0.0
+
+
+def test_long_resume_equals_uninterrupted_bit_for_bit(tmp_path, demos):
+    """50 iterations in one go against 20 + 30 with a resume: weights, Adam state and history equal."""
+    tc = StudentTrainConfig(**{**SCHEDULE, "iterations": 50, "eval_every": 25, "log_every": 10, "snapshot_every": 0})
+    cfg = StudentConfig(n_hidden=8, n_codes=4)
+    train_student(tmp_path / "a", model_config=cfg, train_config=tc, data=_data(demos), progress=False)
+    train_student(tmp_path / "b", model_config=cfg, train_config=tc, data=_data(demos), progress=False, stop_after=23)
+    train_student(tmp_path / "b", resume=True, progress=False)
+    pa, pb = (load_checkpoint(tmp_path / r / "checkpoint.pt", kind="student") for r in "ab")
+    for k in pa["model"]:
+        assert torch.equal(pa["model"][k], pb["model"][k]), k
+    for a, b in zip(pa["optimizer"]["state"].values(), pb["optimizer"]["state"].values()):
+        assert torch.equal(a["exp_avg_sq"], b["exp_avg_sq"])
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "seconds"} for r in rows]  # noqa: E731
+    assert strip(pa["history"]["train"]) == strip(pb["history"]["train"]) and len(pa["history"]["train"]) == 5
+    assert pa["history"]["eval"] == pb["history"]["eval"]

@@ -113,7 +113,7 @@ def test_turn_point_repeated_only_for_reach_and_figure8(name):
                                         ("FullCircleClk", 100, 50), ("Figure8Inv", 260, 25)])
 def test_input_time_courses(name, T, D):
     b = batch(name, T, D)
-    x, spec = b.inputs_task.numpy(), tasks.get_task(name)
+    x, spec = b.task_inputs.numpy(), tasks.get_task(name)
     L = 50 + D + T
     assert x.shape == (32, L, 14) and b.target.shape == (32, L + 1, 2)
     onehot = np.zeros(10)
@@ -129,14 +129,14 @@ def test_input_time_courses(name, T, D):
     assert b.epoch_bounds == {"stable": (0, 25), "delay": (25, 25 + D),
                               "movement": (25 + D, 25 + D + T), "hold": (25 + D + T, L)}
     # the network reads the reset observation twice, then lags by one step
-    np.testing.assert_array_equal(b.inputs_as_read[:, 0], b.inputs_task[:, 0])
-    np.testing.assert_array_equal(b.inputs_as_read[:, 26 + D], b.inputs_task[:, 25 + D])
+    np.testing.assert_array_equal(b.inputs_as_read[:, 0], b.task_inputs[:, 0])
+    np.testing.assert_array_equal(b.inputs_as_read[:, 26 + D], b.task_inputs[:, 25 + D])
 
 
 @pytest.mark.parametrize("name", ["FullCircleClk", "FullCircleCClk"])
 def test_full_circle_visual_target_is_the_turn_point(name):
     b = batch(name, 100)
-    vis = b.inputs_task.numpy()[:, 30, 12:]
+    vis = b.task_inputs.numpy()[:, 30, 12:]
     off = np.linalg.norm(vis - (X0 + 0.25 * unit(PHI)), axis=-1)
     np.testing.assert_allclose(off, 0.25 * math.sin(math.pi / 198), rtol=1e-9)  # chord of pi/99
     assert off[0] == pytest.approx(3.97e-3, abs=5e-6)
@@ -158,7 +158,7 @@ def test_loss_target(name, T, D):
 # ---- batches, samplers, dtypes, seeds -------------------------------------------------------
 def test_dtypes_and_fields():
     b = tasks.make_batch("Sinusoid", 5, movement_steps=70, delay_steps=25, seed=3)
-    assert all(t.dtype == torch.float32 for t in (b.inputs_task, b.target, b.path, b.direction))
+    assert all(t.dtype == torch.float32 for t in (b.task_inputs, b.target, b.path, b.direction))
     assert b.rule.dtype == torch.int64 and (b.rule == 3).all() and b.midpoint is None
     assert batch("Sinusoid", 70).target.dtype == torch.float64
     assert np.isin(b.direction.numpy(), tasks.direction_grid("train").astype(np.float32)).all()
@@ -175,7 +175,7 @@ def test_training_sampler_is_seeded_and_draws_from_the_training_set():
     grid = tasks.direction_grid("train").astype(np.float32)
     for b in draws:
         assert b.movement_steps in tasks.get_task(b.task).movement_steps("train")
-        assert b.delay_steps in tasks.DELAYS and b.inputs_task.shape[0] == 32
+        assert b.delay_steps in tasks.DELAYS and b.task_inputs.shape[0] == 32
         assert np.isin(b.direction.numpy(), grid).all()
 
 
@@ -184,7 +184,7 @@ def test_eval_batches_cover_the_test_conditions():
     assert len(out) == 100
     assert {(b.task, b.movement_steps) for b in out} == {
         (t.name, T) for t in tasks.TASKS for T in t.movement_steps("test")}
-    assert all(b.inputs_task.shape[0] == 32 and b.delay_steps in tasks.DELAYS for b in out)
+    assert all(b.task_inputs.shape[0] == 32 and b.delay_steps in tasks.DELAYS for b in out)
     assert [b.delay_steps for b in out] == [b.delay_steps for b in tasks.eval_batches(seed=0)]
 
 
@@ -230,7 +230,7 @@ def test_ood_segments_are_the_half_task_pieces():
 
 def test_ood_batch_inputs():
     b = tasks.ood_batch("two_petal", [math.pi / 2, 1.0], delay_steps=25, dtype=torch.float64)
-    x = b.inputs_task.numpy()
+    x = b.task_inputs.numpy()
     assert b.target.shape == (2, 276, 2) and (b.rule == -1).all() and (x[..., :10] == 0).all()
     np.testing.assert_allclose(x[:, 40, 12:], X0 + 0.25 * unit(np.array([math.pi / 2, 1.0])))
     np.testing.assert_allclose(b.path.numpy()[0] - X0, tasks.ood_path("two_petal")[:, ::-1]

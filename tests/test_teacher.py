@@ -11,8 +11,11 @@ from cabra_models.checkpoint import CheckpointError, load_checkpoint, load_shipp
 from cabra_models.shipped import TEACHER_DIR, load_teacher
 from cabra_models.tasks import make_batch
 from cabra_models.teacher import Teacher, TeacherConfig
-import cabra_models.train as train_module
-from cabra_models.train import NonFiniteLoss, TrainConfig, evaluate_teacher, parse_task_weights, train_teacher
+import cabra_models.training.teacher as train_module
+from cabra_models.evaluate import evaluate_teacher
+from cabra_models.training.loop import NonFiniteLoss
+from cabra_models.training.teacher import TeacherTrainConfig as TrainConfig
+from cabra_models.training.teacher import parse_task_weights, train_teacher
 
 TINY = TeacherConfig(n_hidden=12)
 
@@ -194,3 +197,39 @@ def test_noisy_rollout_follows_the_documented_equations():
             h = torch.nn.functional.softplus(x)
             state = arm.step(state, torch.sigmoid(model.readout(h)))
             torch.testing.assert_close(out.hidden[:, t + 1], h, rtol=1e-9, atol=1e-9)
+
+
+def test_long_resume_equals_uninterrupted_bit_for_bit(tmp_path):
+    """50 iterations in one go against 17 + 33 with a resume: weights, Adam state and history equal."""
+    cfg = TrainConfig(iterations=50, warm_iterations=20, batch_size=2, eval_every=0, checkpoint_every=10,
+                      log_every=10, seed=4, lr=3e-3)
+    tiny = TeacherConfig(n_hidden=8)
+    train_teacher(tmp_path / "a", tiny, cfg, progress=False)
+    train_teacher(tmp_path / "b", tiny, cfg, progress=False, stop_after=17)
+    train_teacher(tmp_path / "b", resume=True, progress=False)
+    pa, pb = (load_checkpoint(tmp_path / r / "checkpoint.pt", "teacher") for r in "ab")
+    for k in pa["model"]:
+        assert torch.equal(pa["model"][k], pb["model"][k]), k
+    for a, b in zip(pa["optimizer"]["state"].values(), pb["optimizer"]["state"].values()):
+        assert torch.equal(a["exp_avg"], b["exp_avg"]) and torch.equal(a["exp_avg_sq"], b["exp_avg_sq"])
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "seconds"} for r in rows]  # noqa: E731
+    assert strip(pa["history"]["train"]) == strip(pb["history"]["train"]) and len(pa["history"]["train"]) == 5
+
+
+def test_cli_refuses_unknown_flags_and_bad_schedules(tmp_path, capsys):
+    from cabra_models.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["-q", "train-teacher", "--out", str(tmp_path), "--model-diayn", "0"])
+    assert "unrecognized arguments" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["-q", "train-teacher", "--out", str(tmp_path), "--task-weights", "Figure8=1", "--curriculum", "0.5"])
+    assert "give one" in capsys.readouterr().err
+
+
+def test_teacher_training_leaves_the_global_generator_alone(tmp_path):
+    torch.manual_seed(7)
+    before = torch.random.get_rng_state()
+    cfg = TrainConfig(iterations=1, warm_iterations=0, batch_size=2, eval_every=0, log_every=1)
+    train_teacher(tmp_path / "run", TeacherConfig(n_hidden=8), cfg, progress=False)
+    assert torch.equal(torch.random.get_rng_state(), before)

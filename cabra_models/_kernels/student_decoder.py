@@ -3,11 +3,11 @@
 Through autograd, one decoder step of :meth:`cabra_models.student.Student.decode` records some 40
 graph nodes (LSTM gates, two selected adapters, readout, arm) and the backward replays them one by
 one; at batch 32 the dispatch costs more than the arithmetic. Here the whole rollout is one
-:class:`torch.autograd.Function`, as :mod:`cabra_models.fused_rnn` does for the teacher: the
+:class:`torch.autograd.Function`, as :mod:`cabra_models._kernels.teacher_loop` does for the teacher: the
 forward loop runs vectorised torch kernels without a graph and the arm's compiled numba kernels,
 the reverse loop through time is written out, and every weight gradient is a few large matmuls
-over all steps at once. ``Student.decode(_dense=True)`` (plain autograd, every adapter at every
-step) is the reference it is tested against (``tests/test_student.py``).
+over all steps at once. :meth:`~cabra_models.student.Student.decode_reference` (plain autograd,
+every adapter at every step) is the reference it is tested against (``tests/test_student.py``).
 
 Per step t (time-major inside, batch-major outside), with the codes ``k_s`` of each slot s fixed
 over a trial (one slot per segment; their rows are sorted by code once, so each code's adapter is
@@ -37,12 +37,44 @@ hundreds of steps, and all of float64 stay exact.
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
+from contextvars import ContextVar
+from typing import Iterator
+
 import numpy as np
 import torch
 
-from cabra_models.arm import OBS_SLICE, STATE_SIZE, _step_batch, _step_batch_backward
+from cabra_models._kernels.arm_physics import step_batch, step_batch_backward
+from cabra_models.arm import FEEDBACK_SLICE, STATE_SIZE, NonFiniteExcitation
 
-__all__ = ["bf16_matmul_supported", "fused_decoder"]
+__all__ = ["bf16_matmul_supported", "decoder_options", "fused_decoder"]
+
+#: the fused decoder's numerical options (see :func:`decoder_options`)
+_OPTIONS: ContextVar[dict] = ContextVar("decoder_options", default={"code_grad_tol": 1e-7, "grad_bf16": None})
+
+
+@contextmanager
+def decoder_options(*, code_grad_tol: float | None = None, grad_bf16: bool | None = None) -> Iterator[dict]:
+    """Within the block, the fused decoder skips code-gradient terms below ``code_grad_tol``
+    (default 1e-7; 0 keeps every step) and forms its after-the-loop products in bfloat16 or not
+    (``grad_bf16``; default: where :func:`bf16_matmul_supported`). Restored on exit.
+
+    Example
+    -------
+    >>> with decoder_options(code_grad_tol=0.0) as opts:
+    ...     opts["code_grad_tol"]
+    0.0
+    """
+    current = dict(_OPTIONS.get())
+    if code_grad_tol is not None:
+        current["code_grad_tol"] = float(code_grad_tol)
+    if grad_bf16 is not None:
+        current["grad_bf16"] = bool(grad_bf16)
+    token = _OPTIONS.set(current)
+    try:
+        yield current
+    finally:
+        _OPTIONS.reset(token)
 
 
 def bf16_matmul_supported() -> bool:
@@ -89,7 +121,7 @@ class _FusedDecoder(torch.autograd.Function):
         HT = torch.empty(L, B, H, dtype=dt)
         E = torch.empty(L, B, W_r.shape[0], dtype=dt)
         S = torch.empty(L, B, STATE_SIZE, dtype=dt)
-        FB = torch.empty(n_keep, B, OBS_SLICE.stop - OBS_SLICE.start, dtype=dt)
+        FB = torch.empty(n_keep, B, FEEDBACK_SLICE.stop - FEEDBACK_SLICE.start, dtype=dt)
         # adapters: each slot's rows sorted by code; u and D kept in that order
         blocks = [_code_blocks(codes[:, s]) for s in range(n_slots)]
         W_in_T = adapter_in.detach().transpose(1, 2) if n_slots else None  # (K, H_in, H_out)
@@ -107,7 +139,7 @@ class _FusedDecoder(torch.autograd.Function):
         for t in range(L):
             k = t if keep else t % 2
             fb = FB[k]
-            fb.copy_(state[:, OBS_SLICE])
+            fb.copy_(state[:, FEEDBACK_SLICE])
             a1 = torch.addmm(PRE[t], fb, W_fb, out=A1[k]).relu_()
             gates = torch.addmm(bias, a1, A).addmm_(ht, W_hh_T)
             act = ACT[k]
@@ -132,10 +164,10 @@ class _FusedDecoder(torch.autograd.Function):
             HT[t] = new
             ht = HT[t]
             torch.sigmoid(torch.addmm(br, ht, W_rT), out=E[t])
-            bad += _step_batch(state.numpy(), E[t].numpy(), S_np[t], params)
+            bad += step_batch(state.numpy(), E[t].numpy(), S_np[t], params)
             state = S[t]
         if bad:
-            raise ValueError(f"the decoder produced {bad} non-finite muscle excitation(s)")
+            raise NonFiniteExcitation(f"the decoder produced {bad} non-finite muscle excitation(s)")
         if keep:
             ctx.arrays = (PRE, A1, ACT, C, TC, HC, HT, E, S, FB, U, D, W_ACT, blocks)
             ctx.flags = (accumulate, code_grad_tol, params, grad_bf16 and dt == torch.float32)
@@ -181,7 +213,7 @@ class _FusedDecoder(torch.autograd.Function):
         zero = torch.zeros(B, H, dtype=dt)
         for t in range(L - 1, -1, -1):
             g_state += G_S[t]
-            _step_batch_backward(S_np[t - 1] if t > 0 else s0, E_np[t], g_state.numpy(), g_prev.numpy(),
+            step_batch_backward(S_np[t - 1] if t > 0 else s0, E_np[t], g_state.numpy(), g_prev.numpy(),
                                  g_e_arm.numpy(), P)
             e = E[t]
             gz = torch.mul(g_e_arm.to(dt).add_(G_E[t]), e * (1.0 - e), out=GZ[t])
@@ -218,7 +250,7 @@ class _FusedDecoder(torch.autograd.Function):
             if accumulate and n_slots:
                 g_ht_carry += g_ht
             gp1 = torch.mm(gg, A_T, out=GP[t]).mul_(A1[t] > 0)
-            g_prev[:, OBS_SLICE] += gp1 @ W_fb_T
+            g_prev[:, FEEDBACK_SLICE] += gp1 @ W_fb_T
             g_state, g_prev = g_prev, g_state
         ctx.arrays = None
         flat = lambda x: x.reshape(-1, x.shape[-1])  # noqa: E731
@@ -280,8 +312,7 @@ def _code_gradient(HC, GDELTA, GW_SEL, codes, seg_weight, valid, W_in, W_out, to
 
 
 def fused_decoder(pre, W_fb, A, gate_bias, W_hh_T, W_r, b_r, w, adapter_in, adapter_out, codes, seg_weight,
-                  valid, state0, arm_params: np.ndarray, *, accumulate: bool, record_core: bool = False,
-                  code_grad_tol: float = 1e-7, grad_bf16: bool | None = None):
+                  valid, state0, arm_params: np.ndarray, *, accumulate: bool, record_core: bool = False):
     """Run the student's decoder in closed loop; returns (states (B, L, 42), h~ (B, L, H),
     excitations (B, L, 6), core h (B, L, H), or an empty tensor unless ``record_core``).
 
@@ -309,9 +340,8 @@ def fused_decoder(pre, W_fb, A, gate_bias, W_hh_T, W_r, b_r, w, adapter_in, adap
     valid : (slots, K) bool
         The codes each slot may take (the phase mask).
 
-    grad_bf16 : bool, optional
-        The after-the-loop gradient products in bfloat16 (float32 inputs only); default: where
-        :func:`bf16_matmul_supported`.
+    The code-gradient tolerance and the bfloat16 gradient products are set by
+    :func:`decoder_options`.
 
     Differentiable with respect to every float tensor but ``seg_weight`` and ``state0``.
     """
@@ -321,8 +351,10 @@ def fused_decoder(pre, W_fb, A, gate_bias, W_hh_T, W_r, b_r, w, adapter_in, adap
     n_slots = codes.shape[1]
     if n_slots > 1 and bool((codes[:, :1] == codes[:, 1:]).any()):
         raise ValueError("the fused decoder needs distinct codes per row (use the dense path otherwise)")
+    opts = _OPTIONS.get()
+    grad_bf16 = bf16_matmul_supported() if opts["grad_bf16"] is None else opts["grad_bf16"]
     c = lambda x: x.contiguous() if torch.is_tensor(x) else x  # noqa: E731
     return _FusedDecoder.apply(c(pre), c(W_fb), c(A), c(gate_bias), c(W_hh_T), c(W_r), c(b_r), c(w),
                                c(adapter_in), c(adapter_out), c(codes), c(seg_weight), c(valid), c(state0),
-                               arm_params, bool(accumulate), bool(record_core), float(code_grad_tol),
-                               bf16_matmul_supported() if grad_bf16 is None else bool(grad_bf16))
+                               arm_params, bool(accumulate), bool(record_core), float(opts["code_grad_tol"]),
+                               bool(grad_bf16))

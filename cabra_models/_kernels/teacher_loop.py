@@ -55,7 +55,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from cabra_models.arm import OBS_SIZE, OBS_SLICE, STATE_SIZE, _step_batch, _step_batch_backward
+from cabra_models._kernels.arm_physics import step_batch, step_batch_backward
+from cabra_models.arm import FEEDBACK_SIZE, FEEDBACK_SLICE, STATE_SIZE, NonFiniteExcitation
 
 __all__ = ["fused_closed_loop"]
 
@@ -114,23 +115,23 @@ class _FusedClosedLoop(torch.autograd.Function):
         D = drive.detach().transpose(0, 1).contiguous()  # (L, B, H)
         X = torch.empty(L + 1, B, H, dtype=dt)  # X[t+1] = x_t
         X[0] = 0
-        Z = torch.empty(L + 1, B, H + OBS_SIZE, dtype=dt)  # Z[t] = [h_{t-1} | fb_t]
+        Z = torch.empty(L + 1, B, H + FEEDBACK_SIZE, dtype=dt)  # Z[t] = [h_{t-1} | fb_t]
         Z[0, :, :H] = 0
         S = torch.empty(L + 1, B, STATE_SIZE, dtype=dt)  # S[t+1] = state_t
         S[0] = state0.detach()
         E = torch.empty(L, B, M, dtype=dt)
         r = torch.empty(B, M, dtype=dt)  # the readout's pre-activation r_t
         Z_np, S_np, E_np = Z.numpy(), S.numpy(), E.numpy()
-        Z_np[0, :, H:] = S_np[0, :, OBS_SLICE]
+        Z_np[0, :, H:] = S_np[0, :, FEEDBACK_SLICE]
         bad = 0
         for t in range(L):
             x = torch.addmm(D[t], Z[t], W_in_T, out=X[t + 1]).add_(X[t], alpha=1.0 - alpha)
             h = F.softplus(x, out=Z[t + 1, :, :H])
             torch.sigmoid(torch.addmm(b_out.detach(), h, W_out_T, out=r), out=E[t])
-            bad += _step_batch(S_np[t], E_np[t], S_np[t + 1], params)
-            Z_np[t + 1, :, H:] = S_np[t + 1, :, OBS_SLICE]
+            bad += step_batch(S_np[t], E_np[t], S_np[t + 1], params)
+            Z_np[t + 1, :, H:] = S_np[t + 1, :, FEEDBACK_SLICE]
         if bad:
-            raise ValueError(f"the network produced {bad} non-finite muscle excitation(s)")
+            raise NonFiniteExcitation(f"the network produced {bad} non-finite muscle excitation(s)")
         ctx.arrays = (X, Z, S, E)
         ctx.alpha, ctx.params = alpha, params
         ctx.save_for_backward(W_fb, W_rec, W_out)
@@ -152,7 +153,7 @@ class _FusedClosedLoop(torch.autograd.Function):
         GX[L] = 0
         GR = torch.empty(L + 1, B, M, dtype=dt)  # GR[t+1] = dL/dr_t
         GR[0] = 0
-        Q = torch.zeros(B, H + OBS_SIZE, dtype=dt)  # gx_{t+1} W_in = dL/d[h_t | fb_{t+1}] through x_{t+1}
+        Q = torch.zeros(B, H + FEEDBACK_SIZE, dtype=dt)  # gx_{t+1} W_in = dL/d[h_t | fb_{t+1}] through x_{t+1}
         g_state = np.zeros((B, STATE_SIZE))  # dL/dstate_t, float64 as the arm's reverse pass
         g_prev = np.empty_like(g_state)
         g_e_arm = np.empty((B, M))
@@ -161,13 +162,13 @@ class _FusedClosedLoop(torch.autograd.Function):
         SIG_np, W_out_np, Q_fb = SIG.numpy(), W_out.detach().numpy(), Q.numpy()[:, H:]
         leak = GX_np.dtype.type(1.0 - a)
         for t in range(L - 1, -1, -1):
-            _state_gradient(t, Q_fb, G_S, g_state, OBS_SLICE.start)
-            _step_batch_backward(S_np[t], E_np[t], g_state, g_prev, g_e_arm, ctx.params)
+            _state_gradient(t, Q_fb, G_S, g_state, FEEDBACK_SLICE.start)
+            step_batch_backward(S_np[t], E_np[t], g_state, g_prev, g_e_arm, ctx.params)
             _hidden_gradient(t, g_e_arm, G_E, E_np, G_H, W_out_np, Q_np, SIG_np, GX_np, GR_np, leak)
             torch.mm(GX[t], W_in, out=Q)
             g_state, g_prev = g_prev, g_state
         # weight gradients, one matmul each over all (L+1) B rows; the padding rows are zero
-        gx, gr, z = GX.reshape(-1, H), GR.reshape(-1, M), Z.reshape(-1, H + OBS_SIZE)
+        gx, gr, z = GX.reshape(-1, H), GR.reshape(-1, M), Z.reshape(-1, H + FEEDBACK_SIZE)
         g_W_in = a * (z.T @ gx).T  # (H, H+OBS): [W_rec | W_fb]; MKL is faster this way round than gx.T @ z
         return (GX[:L].transpose(0, 1), g_W_in[:, H:], g_W_in[:, :H], gr.T @ z[:, :H], gr.sum(0),
                 None, None, None)
@@ -179,7 +180,7 @@ def fused_closed_loop(drive: torch.Tensor, W_fb: torch.Tensor, W_rec: torch.Tens
 
     Differentiable with respect to ``drive``, ``W_fb`` (H, 14), ``W_rec`` (H, H), ``W_out`` (6, H)
     and ``b_out`` (6,); ``state0`` is the arm's reset state and the feedback is an output without a
-    gradient. All tensors share one float dtype. Non-finite excitations raise ``ValueError``.
+    gradient. All tensors share one float dtype. Non-finite excitations raise :class:`~cabra_models.arm.NonFiniteExcitation`.
     """
     dtypes = {t.dtype for t in (drive, W_fb, W_rec, W_out, b_out, state0)}
     if len(dtypes) != 1 or dtypes.pop() not in (torch.float32, torch.float64):

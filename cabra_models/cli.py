@@ -1,0 +1,294 @@
+"""Command line: ``python -m cabra_models {train-teacher,eval-teacher,ship-teacher,train-student,eval-student,ship-student} ...``.
+
+Examples
+--------
+Train (resumable; Ctrl-C or a lost session loses at most ``--checkpoint-every`` iterations)::
+
+    python -m cabra_models train-teacher --out runs/teacher --iterations 60000
+    python -m cabra_models train-teacher --out runs/teacher --resume
+
+Evaluate the shipped teacher (prints the per-task held-out table)::
+
+    python -m cabra_models eval-teacher
+
+Train and evaluate the student (demonstrations recorded once from the teacher, into the run)::
+
+    python -m cabra_models train-student --out runs/student --teacher runs/teacher/best.pt
+    python -m cabra_models eval-student --checkpoint runs/student/best.pt --forced
+
+Every field of a training config is a flag (``--lr``, ``--eval-every``); the student's model
+config takes the prefix ``--model-`` (``--model-diayn 0``). A flag that a command does not have
+is refused, and so is a model flag given with ``--resume`` (a resumed run keeps its model).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import sys
+import types
+import typing
+from pathlib import Path
+
+from cabra_models.shipped import DATA_DIR
+
+__all__ = ["add_config_flags", "config_values", "main"]
+
+
+# ---------------------------------------------------------------------- one flag builder
+def _bool(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+def _parser_type(parse):
+    """A field's ``metadata["parse"]`` as an argparse type that shows the parser's own message."""
+    def convert(text: str):
+        try:
+            return parse(text)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err)) from err
+    convert.__name__ = getattr(parse, "__name__", "value")
+    return convert
+
+
+def _flag_type(cls, f: dataclasses.Field):
+    if "parse" in f.metadata:
+        return _parser_type(f.metadata["parse"])
+    hint = typing.get_type_hints(cls)[f.name]
+    if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:  # float | None
+        hint = next(a for a in typing.get_args(hint) if a is not type(None))
+    if hint is bool:
+        return _bool
+    if hint in (int, float, str):
+        return hint
+    raise TypeError(f"{cls.__name__}.{f.name}: no command-line form for {hint}; give the field a "
+                    f'metadata={{"parse": ...}}')
+
+
+def add_config_flags(parser: argparse.ArgumentParser, cls, prefix: str = "") -> None:
+    """One ``--[prefix]field-name`` flag per field of dataclass ``cls``, typed from its annotation
+    (booleans as true/false) or its ``metadata["parse"]``; unset flags stay ``None``."""
+    group = parser.add_argument_group(f"{cls.__name__} ({'--' + prefix + '...' if prefix else 'flags'})")
+    for f in dataclasses.fields(cls):
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        group.add_argument(f"--{prefix}{f.name.replace('_', '-')}", dest=f"{prefix.replace('-', '_')}{f.name}",
+                           type=_flag_type(cls, f), default=None, help=f"default {default}")
+
+
+def config_values(cls, args: argparse.Namespace, prefix: str = "") -> dict:
+    """The fields of ``cls`` whose flags were given, as {field: value}."""
+    key = prefix.replace("-", "_")
+    return {f.name: getattr(args, f"{key}{f.name}") for f in dataclasses.fields(cls)
+            if getattr(args, f"{key}{f.name}") is not None}
+
+
+def _build(parser: argparse.ArgumentParser, cls, values: dict):
+    """``cls(**values)``, a config error reported as a usage error (exit 2) naming the flag."""
+    try:
+        return cls(**values)
+    except (TypeError, ValueError) as err:
+        parser.error(str(err))
+
+
+# ---------------------------------------------------------------------- parser
+def _parser() -> argparse.ArgumentParser:
+    from cabra_models.student import StudentConfig
+    from cabra_models.training.student import StudentTrainConfig
+    from cabra_models.training.teacher import TeacherTrainConfig
+
+    parser = argparse.ArgumentParser(prog="python -m cabra_models", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar or log lines")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def training(name: str, help: str, train_cls, model_cls=None):
+        p = sub.add_parser(name, help=help)
+        p.add_argument("--out", type=Path, required=True, help="run folder (config.json, checkpoint.pt, best.pt)")
+        p.add_argument("--resume", action="store_true",
+                       help="continue the run in --out; schedule flags given with it replace the stored ones")
+        p.add_argument("--stop-after", type=int, default=None, help="stop after this many iterations")
+        add_config_flags(p, train_cls)
+        if model_cls is not None:
+            add_config_flags(p, model_cls, prefix="model-")
+        return p
+
+    training("train-teacher", "train the rule-conditioned teacher", TeacherTrainConfig)
+    p = sub.add_parser("eval-teacher", help="held-out hand L1 per task of a teacher")
+    p.add_argument("--checkpoint", type=Path, default=None, help="a training checkpoint (default: shipped)")
+    p.add_argument("--compare-shipped", action="store_true",
+                   help="also print each task's difference from the evaluation shipped in data/teacher")
+    p = sub.add_parser("ship-teacher", help="export a training checkpoint to data/teacher")
+    p.add_argument("checkpoint", type=Path)
+    p.add_argument("--dest", type=Path, default=DATA_DIR / "teacher")
+
+    p = training("train-student", "train the CABRA student on the teacher's compound demonstrations",
+                 StudentTrainConfig, StudentConfig)
+    p.add_argument("--teacher", type=Path, default=None,
+                   help="teacher training checkpoint to record demonstrations from (default: the shipped teacher)")
+    p = sub.add_parser("eval-student", help="held-out hand L1 per task and natural code pairs of a student")
+    p.add_argument("--checkpoint", type=Path, default=None, help="a training checkpoint (default: shipped)")
+    p.add_argument("--teacher", type=Path, default=None,
+                   help="record held-out demonstrations from this teacher checkpoint (default: the run's stored "
+                        "demonstrations beside --checkpoint, else the shipped teacher)")
+    p.add_argument("--forced", action="store_true", help="also print the forced-code table (8 directions, delay 50)")
+    p.add_argument("--compare-shipped", action="store_true",
+                   help="also print each task's difference from the evaluation shipped in data/student")
+    p = sub.add_parser("ship-student", help="export a student training checkpoint to data/student")
+    p.add_argument("checkpoint", type=Path)
+    p.add_argument("--dest", type=Path, default=DATA_DIR / "student")
+    return parser
+
+
+# ---------------------------------------------------------------------- commands
+def _teacher_from(path: Path | None):
+    from cabra_models.shipped import load_teacher
+    from cabra_models.training.teacher import load_teacher_checkpoint
+
+    return load_teacher_checkpoint(path) if path else load_teacher()
+
+
+def _schedule(parser, args, train_cls, kind: str):
+    """The training config from the flags; with ``--resume``, the stored one updated by them
+    (None when nothing changes it)."""
+    from cabra_models.checkpoint import load_checkpoint
+
+    given = config_values(train_cls, args)
+    ckpt = args.out / "checkpoint.pt"
+    if args.resume and ckpt.exists():
+        if not given:
+            return None
+        stored = load_checkpoint(ckpt, kind=kind)["train_config"]
+        base = dataclasses.asdict(train_cls.from_stored(stored))
+        return _build(parser, train_cls, {**base, **given})
+    return _build(parser, train_cls, given)
+
+
+def _train(parser, args) -> int:
+    from cabra_models.training.loop import NonFiniteLoss
+
+    resuming = args.resume and (args.out / "checkpoint.pt").exists()
+    try:
+        if args.command == "train-teacher":
+            from cabra_models.training.teacher import TeacherTrainConfig, train_teacher
+
+            train_teacher(args.out, train_config=_schedule(parser, args, TeacherTrainConfig, "teacher"),
+                          resume=args.resume, progress=not args.quiet, stop_after=args.stop_after)
+        else:
+            from cabra_models.student import StudentConfig
+            from cabra_models.training.student import StudentTrainConfig, train_student
+
+            model_flags = config_values(StudentConfig, args, "model-")
+            if resuming and model_flags:
+                parser.error(f"a resumed run keeps its model: drop {sorted('--model-' + k.replace('_', '-') for k in model_flags)}")
+            train_config = _schedule(parser, args, StudentTrainConfig, "student")
+            model_config = None if resuming else _build(parser, StudentConfig, model_flags)
+            if not resuming and train_config is None:
+                train_config = StudentTrainConfig()
+            train_student(args.out, None if resuming else _teacher_from(args.teacher), model_config=model_config,
+                          train_config=train_config, resume=args.resume, progress=not args.quiet,
+                          stop_after=args.stop_after)
+    except NonFiniteLoss as err:
+        print(f"stopped: {err}", file=sys.stderr)
+        return 3
+    return 0
+
+
+def _print_teacher(ev: dict[str, dict[str, float]]) -> None:
+    import numpy as np
+
+    print(f"{'task':<16} {'whole trial (m)':>16} {'movement+hold (m)':>18}")
+    for task, v in ev.items():
+        print(f"{task:<16} {v['whole']:>16.4f} {v['movement_hold']:>18.4f}")
+    whole = [v["whole"] for v in ev.values()]
+    mov = [v["movement_hold"] for v in ev.values()]
+    print(f"{'mean':<16} {np.mean(whole):>16.4f} {np.mean(mov):>18.4f}")
+    print(f"{'worst':<16} {np.max(whole):>16.4f} {np.max(mov):>18.4f}")
+
+
+def _print_student(ev: dict) -> None:
+    print(f"{'task':<16} {'hand L1 (m)':>12} {'pair (ext, ret)':>16} {'pair agr.':>10} "
+          f"{'ext code':>9} {'ext agr.':>9} {'ret code':>9} {'ret agr.':>9} {'boundary - mid':>15}")
+    for task, v in ev["tasks"].items():
+        pair = f"({v['code_pair'][0]}, {v['code_pair'][1]})"
+        print(f"{task:<16} {v['hand_l1']:>12.4f} {pair:>16} {v['code_agreement']:>10.2f} "
+              f"{v['ext_code']:>9} {v['ext_agreement']:>9.2f} {v['ret_code']:>9} {v['ret_agreement']:>9.2f} "
+              f"{v['boundary_shift']:>15.1f}")
+    print(f"{'mean':<16} {ev['mean']:>12.4f}")
+    print(f"{'worst':<16} {ev['worst']:>12.4f}   distinct extension codes: {ev['distinct_ext_codes']}")
+
+
+def _eval_student(args) -> int:
+    from cabra_models.evaluate import evaluate_student, forced_codes
+    from cabra_models.rollout import record_demonstrations
+    from cabra_models.shipped import load_student
+    from cabra_models.tasks import DELAYS, direction_grid
+    from cabra_models.training.student import load_demonstrations, load_student_checkpoint
+
+    student = load_student_checkpoint(args.checkpoint) if args.checkpoint else load_student()
+    stored = args.checkpoint.parent / "demonstrations.pt" if args.checkpoint else None
+    if args.teacher is None and stored is not None and stored.exists():
+        heldout = load_demonstrations(stored)["heldout"]
+    else:
+        heldout = record_demonstrations(_teacher_from(args.teacher), delays=DELAYS,
+                                        directions=direction_grid("test"), seed=1)
+    ev = evaluate_student(student, heldout)
+    _print_student(ev)
+    if args.compare_shipped:
+        from cabra_models.shipped import STUDENT_DIR, shipped_info
+
+        shipped = shipped_info(STUDENT_DIR)["evaluation"]["tasks"]
+        _print_differences({t: v["hand_l1"] for t, v in ev["tasks"].items()},
+                           {t: v["hand_l1"] for t, v in shipped.items()})
+    if args.forced:
+        few = {k: dataclasses.replace(v, **{f: getattr(v, f)[::4] for f in
+                                            ("obs", "cues", "excitation", "hand", "direction")})
+               for k, v in heldout.items() if k[1] == 50}
+        table = forced_codes(student, few)
+        for task in table.coords["task"].values:
+            print(f"\nforced codes, {task}: hand L1 (m), rows extension code, columns retraction code")
+            print(table.sel(task=task).to_pandas().round(4).to_string())
+    return 0
+
+
+def _print_differences(ours: dict[str, float], shipped: dict[str, float]) -> None:
+    print(f"\n{'task':<16} {'ours - shipped (m)':>20}")
+    diffs = {t: ours[t] - shipped[t] for t in ours}
+    for task, d in diffs.items():
+        print(f"{task:<16} {d:>20.2e}")
+    print(f"{'largest |diff|':<16} {max(abs(d) for d in diffs.values()):>20.2e}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(message)s")
+    if args.command in ("train-teacher", "train-student"):
+        return _train(parser, args)
+    if args.command == "eval-teacher":
+        from cabra_models.evaluate import evaluate_teacher
+
+        ev = evaluate_teacher(_teacher_from(args.checkpoint))
+        _print_teacher(ev)
+        if args.compare_shipped:
+            from cabra_models.shipped import TEACHER_DIR, shipped_info
+
+            shipped = shipped_info(TEACHER_DIR)["evaluation"]
+            _print_differences({t: v["whole"] for t, v in ev.items()}, {t: v["whole"] for t, v in shipped.items()})
+        return 0
+    if args.command == "eval-student":
+        return _eval_student(args)
+    if args.command == "ship-teacher":
+        from cabra_models.shipped import ship_teacher
+
+        print(ship_teacher(args.checkpoint, args.dest))
+        return 0
+    if args.command == "ship-student":
+        from cabra_models.shipped import ship_student
+
+        print(ship_student(args.checkpoint, args.dest))
+        return 0
+    return 2
