@@ -127,14 +127,21 @@ def load_weights(model: torch.nn.Module, weights: dict[str, torch.Tensor], sourc
 
 
 def ship_model(folder: str | Path, *, kind: str, config: Any, model: torch.nn.Module,
-               history: dict[str, Any] | None = None, info: dict[str, Any] | None = None) -> Path:
-    """Write a model for ``data/``: safetensors weights, config, history and a checksum manifest."""
+               history: dict[str, Any] | None = None, info: dict[str, Any] | None = None,
+               dtype: torch.dtype | None = None) -> Path:
+    """Write a model for ``data/``: safetensors weights, config, history and a checksum manifest.
+
+    ``dtype=torch.float16`` stores the floating-point weights at half precision (half the size);
+    :func:`load_shipped` casts them back to float32.
+    """
     from cabra_models import __version__
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    weights = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
-    save_file(weights, str(folder / "weights.safetensors"), metadata={"kind": kind})
+    weights = {k: (v.to(dtype) if dtype is not None and v.is_floating_point() else v).detach().contiguous()
+               for k, v in model.state_dict().items()}
+    save_file(weights, str(folder / "weights.safetensors"),
+              metadata={"kind": kind, "dtype": str(dtype or "as trained")})
     cfg = dataclasses.asdict(config) if dataclasses.is_dataclass(config) else dict(config)
     atomic_write_bytes(folder / "config.json", json.dumps(
         {"kind": kind, "cabra_version": __version__, "config": cfg, **(info or {})}, indent=2).encode())
@@ -163,4 +170,6 @@ def load_shipped(folder: str | Path, kind: str) -> tuple[dict[str, Any], dict[st
         if sha256(path) != digest:
             raise CheckpointError(f"{path} does not match its checksum in {manifest_path}: corrupted or edited")
     info = json.loads((folder / "config.json").read_text())
-    return info, load_file(str(folder / "weights.safetensors")), manifest["files"]["weights.safetensors"]
+    weights = {k: v.to(torch.float32) if v.dtype == torch.float16 else v
+               for k, v in load_file(str(folder / "weights.safetensors")).items()}
+    return info, weights, manifest["files"]["weights.safetensors"]

@@ -12,14 +12,19 @@ import json
 from pathlib import Path
 
 from cabra_models.checkpoint import load_checkpoint, load_shipped, load_weights, ship_model
+from cabra_models.model_card import write_model_card
 from cabra_models.teacher import Teacher, TeacherConfig
 
-__all__ = ["DATA_DIR", "STUDENT_DIR", "TEACHER_DIR", "load_student", "load_student_snapshot", "load_teacher",
+__all__ = ["ABLATIONS_DIR", "DATA_DIR", "STUDENT_DIR", "TEACHER_DIR", "ablation_names", "load_ablation",
+           "load_student", "load_student_snapshot", "load_teacher",
            "ship_student", "ship_teacher", "shipped_info", "student_snapshots"]
 
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 TEACHER_DIR = DATA_DIR / "teacher"
 STUDENT_DIR = DATA_DIR / "student"
+ABLATIONS_DIR = DATA_DIR / "ablations"  # one student per folder, loaded by name (load_ablation)
+#: float16 weights ship only if they move no task's held-out hand L1 by more than this (m)
+FLOAT16_TOLERANCE = 1e-4
 
 
 def ship_teacher(checkpoint: str | Path, dest: str | Path = TEACHER_DIR) -> Path:
@@ -34,9 +39,11 @@ def ship_teacher(checkpoint: str | Path, dest: str | Path = TEACHER_DIR) -> Path
     payload = load_checkpoint(checkpoint, kind="teacher")
     teacher = load_teacher_checkpoint(checkpoint)
     evaluation = evaluate_teacher(teacher)
-    return ship_model(dest, kind="teacher", config=teacher.config, model=teacher, history=payload["history"],
-                      info={"iteration": payload["iteration"], "train_config": payload["train_config"],
-                            "evaluation": evaluation})
+    folder = ship_model(dest, kind="teacher", config=teacher.config, model=teacher, history=payload["history"],
+                        info={"iteration": payload["iteration"], "train_config": payload["train_config"],
+                              "evaluation": evaluation})
+    write_model_card(folder)
+    return folder
 
 
 def shipped_info(folder: str | Path) -> dict:
@@ -63,7 +70,8 @@ def load_teacher(folder: str | Path = TEACHER_DIR) -> Teacher:
     return load_weights(Teacher(TeacherConfig(**info["config"])), weights, folder)
 
 
-def ship_student(checkpoint: str | Path, dest: str | Path = STUDENT_DIR, *, snapshots: bool = True) -> Path:
+def ship_student(checkpoint: str | Path, dest: str | Path = STUDENT_DIR, *, snapshots: bool = True,
+                 half: bool = False) -> Path:
     """Export a student training checkpoint (e.g. ``runs/student/best.pt``) to ``dest``.
 
     The held-out evaluation (per-task hand L1, natural code pairs) is recomputed on the run's stored
@@ -71,6 +79,10 @@ def ship_student(checkpoint: str | Path, dest: str | Path = STUDENT_DIR, *, snap
     ``snapshots`` the run's weight snapshots are copied to ``dest/snapshots`` in float16 (half the
     size; the Figure 4 quantities were computed from the float32 weights during training and are in
     the history) and listed (with checksums) in ``snapshots.json``.
+
+    With ``half`` the weights ship in float16 if that moves no task's held-out hand L1 by more than
+    :data:`FLOAT16_TOLERANCE` (else in float32); both evaluations and the largest shift go into
+    ``config.json`` (``float16``), and the shipped ``evaluation`` is that of the shipped weights.
     """
     import torch
     from safetensors.torch import load_file, save_file
@@ -83,11 +95,29 @@ def ship_student(checkpoint: str | Path, dest: str | Path = STUDENT_DIR, *, snap
     payload = load_checkpoint(checkpoint, kind="student")
     student = load_student_checkpoint(checkpoint)
     heldout = load_demonstrations(checkpoint.parent / "demonstrations.pt")["heldout"]
-    ev = evaluate_student(student, heldout)
-    ev["tasks"] = {k: {**v, "code_pair": list(v["code_pair"])} for k, v in ev["tasks"].items()}
+    def evaluation(model) -> dict:
+        ev = evaluate_student(model, heldout)
+        ev["tasks"] = {k: {**v, "code_pair": list(v["code_pair"])} for k, v in ev["tasks"].items()}
+        return ev
+
+    ev = evaluation(student)
+    info = {"iteration": payload["iteration"], "train_config": payload["train_config"]}
+    dtype = None
+    if half:
+        rounded = load_student_checkpoint(checkpoint)
+        with torch.no_grad():
+            for p in rounded.state_dict().values():
+                if p.is_floating_point():
+                    p.copy_(p.to(torch.float16).to(p.dtype))
+        ev16 = evaluation(rounded)
+        shift = max(abs(ev16["tasks"][t]["hand_l1"] - ev["tasks"][t]["hand_l1"]) for t in ev["tasks"])
+        use16 = shift <= FLOAT16_TOLERANCE
+        info["float16"] = {"shipped": use16, "largest_shift_m": shift, "tolerance_m": FLOAT16_TOLERANCE,
+                           "evaluation_float32": ev}
+        if use16:
+            ev, dtype = ev16, torch.float16
     folder = ship_model(dest, kind="student", config=student.config, model=student, history=payload["history"],
-                        info={"iteration": payload["iteration"], "train_config": payload["train_config"],
-                              "evaluation": ev})
+                        info={**info, "evaluation": ev}, dtype=dtype)
     snap_dir = checkpoint.parent / "snapshots"
     if snapshots and snap_dir.is_dir():
         out = Path(dest) / "snapshots"
@@ -99,6 +129,7 @@ def ship_student(checkpoint: str | Path, dest: str | Path = STUDENT_DIR, *, snap
                       str(out / f.name), metadata={"dtype": "float16, from the float32 training snapshot"})
             listing[f.name] = sha256(out / f.name)
         atomic_write_bytes(Path(dest) / "snapshots.json", json.dumps(listing, indent=2).encode())
+    write_model_card(folder)
     return folder
 
 
@@ -155,3 +186,25 @@ def load_student_snapshot(iteration: int, folder: str | Path = STUDENT_DIR):
     student = load_weights(Student(StudentConfig(**info["config"])), weights, path)
     student.eval()
     return student
+
+
+def ablation_names(folder: str | Path = ABLATIONS_DIR) -> list[str]:
+    """The ablation students shipped under ``data/ablations/``, by folder name."""
+    return sorted(p.name for p in Path(folder).iterdir() if (p / "manifest.json").is_file()) \
+        if Path(folder).is_dir() else []
+
+
+def load_ablation(name: str, folder: str | Path = ABLATIONS_DIR):
+    """A shipped ablation student by name (``data/ablations/<name>``), checksums verified.
+
+    Example
+    -------
+    >>> load_ablation("no-such-ablation")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    KeyError: "no ablation 'no-such-ablation' in .../data/ablations; shipped: [...]"
+    """
+    names = ablation_names(folder)
+    if name not in names:
+        raise KeyError(f"no ablation {name!r} in {folder}; shipped: {names}")
+    return load_student(Path(folder) / name)

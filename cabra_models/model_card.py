@@ -1,0 +1,153 @@
+"""Model cards: a ``README.md`` for every shipped model folder, written from the folder itself.
+
+The card is generated from the folder's ``config.json`` (model config, schedule, iteration,
+evaluation), ``history.json`` and ``manifest.json`` (checksums), so it cannot drift from what
+ships: the ship commands write it, :func:`write_model_card` rewrites it, and a test regenerates
+each shipped card and compares.
+
+Example
+-------
+>>> from cabra_models.shipped import STUDENT_DIR
+>>> card = model_card(STUDENT_DIR)
+>>> card.splitlines()[0]
+'# Model card: student (`data/student`)'
+>>> "## Checksums" in card and "weights.safetensors" in card
+True
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+from cabra_models.checkpoint import atomic_write_bytes
+
+__all__ = ["model_card", "training_command", "write_model_card"]
+
+_WHAT = {
+    "teacher": ("Lazzari et al.'s rule-conditioned leaky softplus RNN (`cabra_models.teacher.Teacher`), "
+                "trained in closed loop through the two-link, six-muscle arm on the ten-task suite."),
+    "student": ("The CABRA student (`cabra_models.student.Student`): a CompILE-style encoder, a bank of "
+                "residual adapters selected by discrete codes, and a closed-loop decoder around one shared "
+                "LSTM, trained on the teacher's compound demonstrations."),
+}
+_USE = ("Analysis and figures of the CABRA paper's reproduction (`python -m figures.make_all`), transfer "
+        "and ablation experiments, and as a starting point for further training "
+        "(`python -m cabra_models ... --resume` needs the training checkpoint, not this folder). "
+        "A model of motor control for research; not validated for anything else.")
+
+
+def _flag(name: str, value, prefix: str = "") -> str:
+    if isinstance(value, dict):
+        value = ",".join(f"{k}={v}" for k, v in value.items()) or "uniform"
+    return f"--{prefix}{name.replace('_', '-')} {value}"
+
+
+def training_command(kind: str, train: dict, model: dict | None = None) -> str:
+    """The ``python -m cabra_models train-<kind>`` command line for a schedule (and model config),
+    with a flag for every field that differs from its default."""
+    from cabra_models.student import StudentConfig
+    from cabra_models.training.student import StudentTrainConfig
+    from cabra_models.training.teacher import TeacherTrainConfig
+
+    train_cls = {"teacher": TeacherTrainConfig, "student": StudentTrainConfig}[kind]
+    train = _schedule(kind, train)
+    defaults = dataclasses.asdict(train_cls())
+    flags = [_flag(k, v) for k, v in train.items() if v != defaults[k]]
+    if kind == "student" and model is not None:
+        model_defaults = dataclasses.asdict(StudentConfig())
+        flags += [_flag(k, v, "model-") for k, v in model.items() if v != model_defaults[k]]
+    return " ".join([f"python -m cabra_models train-{kind} --out runs/{kind}"] + flags)
+
+
+def _schedule(kind: str, train: dict) -> dict:
+    from cabra_models.training.student import StudentTrainConfig
+    from cabra_models.training.teacher import TeacherTrainConfig
+
+    cls = {"teacher": TeacherTrainConfig, "student": StudentTrainConfig}[kind]
+    return dataclasses.asdict(cls.from_stored(train))
+
+
+def _derived_limitations(kind: str, info: dict) -> list[str]:
+    """What the folder's own numbers say about where the model falls short of the paper's."""
+    ev = info["evaluation"]
+    if kind == "teacher":
+        worst = max(ev, key=lambda t: ev[t]["whole"])
+        return [f"The worst task is {worst} at {ev[worst]['whole']:.4f} m (whole trial); Lazzari et al.'s "
+                f"teacher ends near 0.01-0.04 m per task after 75,000 iterations."]
+    rets = {v["ret_code"] for v in ev["tasks"].values()}
+    out = [f"Trained {info.get('iteration', '?')} iterations; the paper's student trained 30,000."]
+    out.append(f"The tasks use {len(rets)} distinct retraction code(s); the paper's student shares two across "
+               f"its five tasks.")
+    return out
+
+
+def _evaluation_table(kind: str, ev: dict) -> list[str]:
+    if kind == "teacher":
+        rows = ["| task | whole trial (m) | movement + hold (m) |", "|---|---|---|"]
+        rows += [f"| {t} | {v['whole']:.4f} | {v['movement_hold']:.4f} |" for t, v in ev.items()]
+        whole = [v["whole"] for v in ev.values()]
+        rows.append(f"| **mean** | **{sum(whole) / len(whole):.4f}** | |")
+        return ["Held-out hand L1 (10 test speeds x 32 directions, random delay, no noise), recomputed from "
+                "these weights when they shipped (`python -m cabra_models eval-teacher`):", ""] + rows
+    rows = ["| task | hand L1 (m) | extension code (agreement) | retraction code (agreement) |", "|---|---|---|---|"]
+    rows += [f"| {t} | {v['hand_l1']:.4f} | {v['ext_code']} ({v['ext_agreement']:.2f}) | "
+             f"{v['ret_code']} ({v['ret_agreement']:.2f}) |" for t, v in ev["tasks"].items()]
+    rows.append(f"| **mean** | **{ev['mean']:.4f}** | {ev['distinct_ext_codes']} distinct | |")
+    return ["Held-out hand L1 to the teacher (32 test directions x 3 delays, natural argmax codes and boundary), "
+            "recomputed from these weights when they shipped (`python -m cabra_models eval-student`):", ""] + rows
+
+
+def model_card(folder: str | Path) -> str:
+    """The model card of a shipped model folder, as Markdown."""
+    folder = Path(folder)
+    info = json.loads((folder / "config.json").read_text())
+    manifest = json.loads((folder / "manifest.json").read_text())
+    kind, model, train = info["kind"], info["config"], info.get("train_config", {})
+    name = f"data/{folder.name}" if folder.parent.name == "data" else f"data/{folder.parent.name}/{folder.name}"
+    history = json.loads((folder / "history.json").read_text()) if (folder / "history.json").is_file() else {}
+    lines = [f"# Model card: {kind} (`{name}`)", "", "## What it is", "", _WHAT[kind], ""]
+    size = ", ".join(f"{k} {v}" for k, v in model.items() if k in ("n_hidden", "n_codes", "use_adapters",
+                                                                   "residual_form", "phase_split"))
+    lines += [f"Architecture: {size}. Loaded with `cabra_models.shipped.load_{kind}("
+              f"{'' if name == f'data/{kind}' else repr(name)})`, which verifies the checksums below.", ""]
+    lines += ["## Intended use", "", _USE, ""]
+    lines += ["## Recipe", "", f"Trained for {info.get('iteration', '?')} iterations. The schedule stored with the "
+              "weights (its last phase, for a run trained in phases) as a command:", "", "```bash",
+              training_command(kind, train, model if kind == "student" else None), "```", ""]
+    if train:
+        lines += ["Schedule: " + ", ".join(f"`{k}={v}`" for k, v in _schedule(kind, train).items()) + ".", ""]
+    lines += ["Model config: " + ", ".join(f"`{k}={v}`" for k, v in model.items()) + ".", ""]
+    lines += ["## Data", ""]
+    if kind == "teacher":
+        lines += ["Trials drawn afresh each iteration from the ten tasks of `cabra_models.tasks` (16 training "
+                  "directions, random speed and delay, the network's training noise), seeded by iteration.", ""]
+    else:
+        lines += [f"Demonstrations recorded once from the shipped teacher: the five compound tasks, the 16 training "
+                  f"directions x delays 25, 50, 75, {train.get('demo_repeats', 1)} repeat(s), teacher noise "
+                  f"{'on' if train.get('demo_noise') else 'off'}, seed {train.get('demo_seed', 0)}; held-out: the "
+                  f"32 test directions, noise off, seed {train.get('demo_seed', 0) + 1}.", ""]
+    lines += ["## Evaluation", ""] + _evaluation_table(kind, info["evaluation"]) + [""]
+    evals = history.get("eval", [])
+    if evals:
+        lines += [f"The history (`history.json`) holds {len(evals)} held-out evaluations over training "
+                  f"(iterations {evals[0]['iteration']} to {evals[-1]['iteration']}) and "
+                  f"{len(history.get('train', []))} training-loss rows.", ""]
+    lines += ["## Known limitations", ""]
+    f16 = info.get("float16")
+    if f16:
+        lines.append(f"- Weights {'in float16' if f16['shipped'] else 'in float32'}: float16 moved the held-out "
+                     f"hand L1 by at most {f16['largest_shift_m']:.1e} m (tolerance {f16['tolerance_m']:.0e} m).")
+    lines.append("- Evaluations are float32 closed loops; on another CPU they differ in the last digits "
+                 "(up to a few 1e-7 m seen).")
+    lines += [f"- {note}" for note in _derived_limitations(kind, info) + info.get("limitations", [])]
+    lines += ["", "## Checksums", "", "SHA-256, verified on every load (`manifest.json`):", ""]
+    lines += [f"- `{f}`: `{digest}`" for f, digest in manifest["files"].items()]
+    return "\n".join(lines) + "\n"
+
+
+def write_model_card(folder: str | Path) -> Path:
+    """(Re)write ``folder/README.md`` from the folder's own files; returns its path."""
+    path = Path(folder) / "README.md"
+    atomic_write_bytes(path, model_card(folder).encode())
+    return path
