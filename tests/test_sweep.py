@@ -1,0 +1,68 @@
+"""Sweeps on dask.distributed: finishing, resuming after a kill, reporting failures, gathering."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from cabra_models.sweep import Job, gather, run_job, run_sweep
+
+DEMO = "cabra_models.sweep:demo_job"
+
+
+def test_four_jobs_finish_on_a_local_cluster_and_gather(tmp_path):
+    jobs = [Job("demo", DEMO, {"scale": s}, seed) for s in (1.0, 3.0) for seed in (0, 1)]
+    report = run_sweep(jobs, tmp_path, engine="local", n_workers=2, progress=False)
+    assert report.failed == {} and sorted(report.finished) == sorted(j.key for j in jobs)
+    ds = gather(tmp_path)
+    assert ds["value"].sizes == {"config": 2, "seed": 2}
+    by_scale = {json.loads(c)["scale"]: ds["value"].sel(config=k).values
+                for k, c in zip(ds.config.values, ds.config_json.values)}
+    np.testing.assert_array_equal(by_scale[3.0], [3.0, 6.0])
+    again = gather(tmp_path)  # deterministic
+    assert again.identical(ds)
+    # a second run skips what finished: no job runs again (result files keep their times)
+    stamps = {p: p.stat().st_mtime_ns for p in tmp_path.glob("*/result.json")}
+    run_sweep(jobs, tmp_path, engine=None, progress=False)
+    assert {p: p.stat().st_mtime_ns for p in tmp_path.glob("*/result.json")} == stamps
+
+
+def test_a_failing_job_is_reported_by_name_and_the_others_finish(tmp_path):
+    jobs = [Job("demo", DEMO, {"scale": 1.0}, 0), Job("bad", DEMO, {"scale": 1.0, "fail": True}, 0),
+            Job("demo", DEMO, {"scale": 2.0}, 0)]
+    report = run_sweep(jobs, tmp_path, engine="local", n_workers=2, progress=False)
+    assert list(report.failed) == [jobs[1].key] and "asked to fail" in report.failed[jobs[1].key]
+    assert len(report.finished) == 2 and "FAILED bad-" in report.summary()
+    assert gather(tmp_path)["value"].sizes["config"] == 2
+
+
+def test_a_killed_job_resumes_from_its_checkpoint(tmp_path):
+    job = Job("count", DEMO, {"scale": 1.0, "steps": 40, "sleep": 0.05}, 0)
+    code = (f"from cabra_models.sweep import Job, run_job; "
+            f"run_job(Job('count', {DEMO!r}, {job.config!r}, 0), {str(tmp_path)!r})")
+    proc = subprocess.Popen([sys.executable, "-c", code])
+    progress = tmp_path / job.key / "progress.json"
+    deadline = time.time() + 60
+    while time.time() < deadline and not (progress.exists() and json.loads(progress.read_text())["done"] >= 5):
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    killed_at = json.loads(progress.read_text())["done"]
+    assert 5 <= killed_at < 40 and not (tmp_path / job.key / "result.json").exists()
+    result = run_job(job, tmp_path)
+    assert result["resumed_from"] == killed_at and json.loads(progress.read_text())["done"] == 40
+
+
+def test_jobs_are_checked_where_they_enter():
+    with pytest.raises(ValueError, match="module:function"):
+        Job("x", "no_colon", {})
+    with pytest.raises(TypeError):
+        Job("x", DEMO, {"bad": object()})
+    with pytest.raises(ValueError, match="repeated"):
+        run_sweep([Job("x", DEMO, {"scale": 1}), Job("x", DEMO, {"scale": 1})], "unused", engine=None)
