@@ -215,11 +215,14 @@ def _cayley(v, upper, lower, n):
 
 
 @_jit
-def lbfgs(At, B, indptr, indices, data, upper, lower, max_iter, memory, gtol, ftol, tol, window):
+def lbfgs(At, B, indptr, indices, data, upper, lower, max_iter, memory, gtol, ftol, tol, window,
+          C):
     """L-BFGS on ``phi(C) = ||C^T A C - B||^2 / 2`` from ``At = C^T A C``; see
     :func:`cabra_analysis.dsa._lbfgs_orthogonal`. ``B`` in real Schur form.
 
-    Returns ``(At, phi, iterations)``.
+    ``C``: the start's orthogonal matrix, carried along (``C <- C R`` for each accepted
+    Cayley step ``R``, one more r x r product per iteration), or a ``(0, 0)`` array to carry
+    nothing. Returns ``(At, phi, iterations, C)``.
     """
     n = At.shape[0]
     k = upper.size
@@ -243,6 +246,10 @@ def lbfgs(At, B, indptr, indices, data, upper, lower, max_iter, memory, gtol, ft
     RtAt = np.empty((n, n))
     At = At.copy()
     At_new = np.empty((n, n))
+    track = C.shape[0] == n
+    C = C.copy()
+    C_new = np.empty(C.shape)
+    R = np.eye(n)
 
     g = np.empty(k)
     phi = _state(At, B, U, sub, chars, ints, one_zero, upper, lower, g, Tt, P1, P2)
@@ -316,6 +323,9 @@ def lbfgs(At, B, indptr, indices, data, upper, lower, max_iter, memory, gtol, ft
             step *= 0.5
         if not accepted:
             break
+        if track:
+            _gemm(chars, ints, one_zero, C, False, R, False, C_new)  # C R
+            C, C_new = C_new, C
         sy = 0.0
         for i in range(k):
             sy += step * q[i] * (g_new[i] - g[i])
@@ -341,4 +351,4 @@ def lbfgs(At, B, indptr, indices, data, upper, lower, max_iter, memory, gtol, ft
         if it >= window and recent[it % window] - phi <= tol * phi:
             break
         recent[it % window] = phi
-    return At, phi, it
+    return At, phi, it, C

@@ -26,6 +26,7 @@ __all__ = [
     "BOOTSTRAP",
     "SHUFFLE",
     "PC",
+    "MODE",
     "OTHER_SUFFIX",
     "other",
 ]
@@ -43,6 +44,7 @@ TRIAL = "trial"  #: trials stacked from several dims (e.g. condition x repeat)
 BOOTSTRAP = "bootstrap"  #: bootstrap resample index
 SHUFFLE = "shuffle"  #: random-baseline sample index
 PC = "pc"  #: principal component index
+MODE = "mode"  #: coordinate of a fitted DSA operator (right-singular-vector index)
 
 OTHER_SUFFIX = "_other"
 

@@ -22,7 +22,17 @@ solves its Procrustes problem over the whole orthogonal group:
    determinant components), ``"angular"`` ``arccos(<A, C B C^T>)`` at the same ``C``;
    ``"wasserstein"`` (dsa-metric's default) is the squared 2-Wasserstein distance
    between the eigenvalue sets of the *unnormalised* operators, as points in the
-   plane with uniform weights, the smaller set zero-padded, no square root.
+   plane with uniform weights, no square root. For operators of different sizes
+   dsa-metric has two conventions: ``SimilarityTransformDist`` given two matrices pads
+   the smaller eigenvalue set with zeros, its ``DSA`` class (which hands it the
+   eigenvalues) transports the two sets as they are (weights ``1/n`` and ``1/m``).
+   ``wasserstein_padding="zeros"`` (our default) gives the first, ``"none"`` the second;
+   ``backend="dsa-metric"`` gives the second.
+
+With ``return_alignment=True``, :func:`operator_distance` and :func:`compare` also return
+the orthogonal ``C`` the distance was found at (dsa-metric's ``C_star``):
+``||A/||A|| - C (B/||B||) C^T||_F`` is the distance, and ``C`` maps ``B``'s coordinates
+(e.g. an eigenvector, a mode) onto ``A``'s.
 
 How it is computed: ``H^T H`` comes from lagged covariances (by FFT) and a Toeplitz
 recursion over delay blocks, never forming ``H``; its top ``rank`` eigenvectors
@@ -633,8 +643,8 @@ class _SchurPreconditioner:
 def _lbfgs_orthogonal(
     At: np.ndarray, B: np.ndarray, pc: _SchurPreconditioner, max_iter: int = 1000,
     memory: int = 10, gtol: float = 1e-10, ftol: float = 1e-13, tol: float = 0.0,
-    window: int = 10,
-) -> tuple[np.ndarray, float, int]:
+    window: int = 10, C: np.ndarray | None = None,
+) -> tuple:
     """Minimise ``phi(C) = ||C^T A C - B||_F^2 / 2`` over orthogonal ``C``, from ``At = C^T A C``.
 
     Riemannian L-BFGS in the left trivialisation ``C -> C cay(Omega)``, ``Omega`` skew,
@@ -647,20 +657,24 @@ def _lbfgs_orthogonal(
     below ``gtol``, after three decreases of at most ``ftol`` (relative), once the loss has
     fallen by at most ``tol`` (relative) over the last ``window`` iterations, or when the
     line search fails.
-    Only ``At`` is carried (``C`` is not needed for the distance); returns
-    ``(At, phi, iterations)``. The loop is compiled (:mod:`cabra_analysis._lbfgs`) and
-    runs without the GIL.
+    Only ``At`` is carried unless the start's ``C`` is given (the distance does not need
+    it); returns ``(At, phi, iterations)``, or ``(At, phi, iterations, C)`` with ``C`` the
+    final orthogonal matrix (``C^T A C = At``) when ``C`` is given. The loop is compiled
+    (:mod:`cabra_analysis._lbfgs`) and runs without the GIL.
     """
     B = np.ascontiguousarray(B, dtype=np.float64)
     if np.any(np.tril(B, -2)):
         raise ValueError("_lbfgs_orthogonal: B must be upper Hessenberg (a real Schur form)")
     indptr, indices, data = pc.csr
-    At, phi, it = _lbfgs.lbfgs(
+    C_in = np.zeros((0, 0)) if C is None else np.ascontiguousarray(C, dtype=np.float64)
+    At, phi, it, C_out = _lbfgs.lbfgs(
         np.ascontiguousarray(At, dtype=np.float64), B, indptr, indices, data, pc.upper,
         pc.lower, int(max_iter), int(memory), float(gtol), float(ftol), float(tol),
-        max(int(window), 1),
+        max(int(window), 1), C_in,
     )
-    return At, float(phi), int(it)
+    if C is None:
+        return At, float(phi), int(it)
+    return At, float(phi), int(it), C_out
 
 
 class _UnitOperator:
@@ -691,9 +705,10 @@ _LARGE = 120  # up to this size: probe and polish in both orientations, beyond i
 def _procrustes(
     A: np.ndarray | _UnitOperator, B: np.ndarray | _UnitOperator, n_restarts: int | None = None,
     seed: int | None = 0, max_iter: int = 300, probe_iter: int = 5, tol: float = 0.0,
-) -> float:
+    alignment: bool = False,
+) -> float | tuple[float, np.ndarray]:
     """``min_C ||A - C B C^T||_F`` over O(n) for unit-Frobenius ``A``, ``B`` (arrays or
-    :class:`_UnitOperator`).
+    :class:`_UnitOperator`); with ``alignment=True`` also the minimising ``C`` found.
 
     Works in the real Schur basis of the second operator with
     :class:`_SchurPreconditioner`. Starts: the two eigenvalue-matching starts of
@@ -718,22 +733,31 @@ def _procrustes(
     B = B if isinstance(B, _UnitOperator) else _UnitOperator(B)
     n = A.M.shape[0]
     if n == 1:
-        return float(abs(A.M[0, 0] - B.M[0, 0]))
+        d1 = float(abs(A.M[0, 0] - B.M[0, 0]))
+        return (d1, np.ones((1, 1))) if alignment else d1
     n_polish = None if n <= _MEDIUM else 1
-    d = _procrustes_oriented(A, B, n_restarts, seed, max_iter, probe_iter, n_polish, tol)
+    d, C = _procrustes_oriented(A, B, n_restarts, seed, max_iter, probe_iter, n_polish, tol,
+                                alignment)
     if n <= _SMALL or _MEDIUM < n <= _LARGE:
-        d = min(d, _procrustes_oriented(B, A, n_restarts, seed, max_iter, probe_iter, n_polish,
-                                        tol))
-    return d
+        d2, C2 = _procrustes_oriented(B, A, n_restarts, seed, max_iter, probe_iter, n_polish,
+                                      tol, alignment)
+        if d2 < d:  # ||B - C2 A C2^T|| = ||A - C2^T B C2||
+            d, C = d2, (None if C2 is None else C2.T)
+    return (d, C) if alignment else d
 
 
 def _procrustes_oriented(
     uA: _UnitOperator, uB: _UnitOperator, n_restarts: int | None, seed: int | None,
     max_iter: int, probe_iter: int, n_polish: int | None = None, tol: float = 0.0,
-) -> float:
+    alignment: bool = False,
+) -> tuple[float, np.ndarray | None]:
     """The solver of :func:`_procrustes` in one orientation. ``n_polish``: how many starts
     of each determinant component are polished after the probe (``None``: every start
-    runs to ``max_iter``, no probe)."""
+    runs to ``max_iter``, no probe). Returns ``(distance, C)``, ``C`` the orthogonal
+    matrix with ``||A - C B C^T||_F = distance`` when ``alignment``, else ``None``.
+
+    The runs minimise ``||C'^T A C' - T_B||`` with ``B = Z T_B Z^T`` (real Schur form), so
+    the alignment of ``A`` and ``B`` is ``C = C' Z^T``."""
     A, B = uA.M, uB.M
     n = A.shape[0]
     Bz, Z, pc = uB.schur  # B = Z Bz Z^T, Bz quasi-triangular
@@ -753,33 +777,70 @@ def _procrustes_oriented(
         for _ in range(n_restarts):
             q, r = np.linalg.qr(rng.standard_normal((n, n)))
             starts.append(q * np.sign(np.diag(r)))
-    pool = [(float(np.sign(np.linalg.det(C))), C.T @ A @ C) for C in starts]
+    def run(At, C, iters, run_tol):
+        """(At, phi, C) after ``iters`` iterations from ``At = C^T A C`` (``C`` may be None)."""
+        out = _lbfgs_orthogonal(At, Bz, pc, iters, tol=run_tol, C=C)
+        return out[0], out[1], (out[3] if C is not None else None)
+
+    pool = [(float(np.sign(np.linalg.det(C))), C.T @ A @ C, C if alignment else None)
+            for C in starts]
     if n_polish is None:  # every start to convergence
-        return min(float(np.sqrt(2.0 * _lbfgs_orthogonal(At, Bz, pc, max_iter, tol=tol)[1]))
-                   for _, At in pool)
-    # probe every start briefly; polish the best of each determinant component (the
-    # other component only if it is close)
-    pool = [(phi, d, At) for d, (At, phi, _) in (
-        (d, _lbfgs_orthogonal(At, Bz, pc, probe_iter)) for d, At in pool)]
-    pool.sort(key=lambda item: item[0])
-    survivors = []
-    for sign in (1.0, -1.0):
-        survivors += [item for item in pool if item[1] == sign][:n_polish]
-    finals = [
-        _lbfgs_orthogonal(At, Bz, pc, max_iter, tol=tol)[1]
-        for phi, _, At in survivors if phi <= 1.25 * pool[0][0] + 1e-12
-    ]
-    return float(np.sqrt(2.0 * min(finals)))
+        finals = [run(At, C, max_iter, tol)[1:] for _, At, C in pool]
+    else:
+        # probe every start briefly; polish the best of each determinant component (the
+        # other component only if it is close)
+        pool = [(phi, d, At, C) for d, (At, phi, C) in (
+            (d, run(At, C, probe_iter, 0.0)) for d, At, C in pool)]
+        pool.sort(key=lambda item: item[0])
+        survivors = []
+        for sign in (1.0, -1.0):
+            survivors += [item for item in pool if item[1] == sign][:n_polish]
+        finals = [run(At, C, max_iter, tol)[1:]
+                  for phi, _, At, C in survivors if phi <= 1.25 * pool[0][0] + 1e-12]
+    phi, C = min(finals, key=lambda item: item[0])
+    return float(np.sqrt(2.0 * phi)), (None if C is None else C @ Z.T)
 
 
-def _wasserstein_eigs(ea: np.ndarray, eb: np.ndarray) -> float:
-    """Squared 2-Wasserstein between two eigenvalue sets in the plane, uniform weights."""
-    n = max(ea.size, eb.size)
-    a = np.zeros(n, complex); a[:ea.size] = ea
-    b = np.zeros(n, complex); b[:eb.size] = eb
-    cost = np.abs(a[:, None] - b[None, :]) ** 2
-    rows, cols = linear_sum_assignment(cost)
-    return float(cost[rows, cols].sum() / n)
+WASSERSTEIN_PADDINGS = ("zeros", "none")
+
+
+def _check_padding(padding: str) -> str:
+    if padding not in WASSERSTEIN_PADDINGS:
+        raise ValueError(f"wasserstein_padding: expected one of {WASSERSTEIN_PADDINGS}, "
+                         f"got {padding!r}")
+    return padding
+
+
+def _wasserstein_eigs(ea: np.ndarray, eb: np.ndarray, padding: str = "zeros") -> float:
+    """Squared 2-Wasserstein between two eigenvalue sets in the plane, uniform weights.
+
+    ``padding="zeros"``: the smaller set is padded with zeros to the larger's size
+    (dsa-metric's ``SimilarityTransformDist`` given two matrices); ``"none"``: the sets keep
+    their sizes, weights ``1/n`` and ``1/m`` (dsa-metric's ``DSA`` class, which hands
+    ``SimilarityTransformDist`` the eigenvalues). Equal sizes: both are the same optimal
+    assignment.
+    """
+    _check_padding(padding)
+    if ea.size == eb.size or padding == "zeros":
+        n = max(ea.size, eb.size)
+        a = np.zeros(n, complex); a[:ea.size] = ea
+        b = np.zeros(n, complex); b[:eb.size] = eb
+        cost = np.abs(a[:, None] - b[None, :]) ** 2
+        rows, cols = linear_sum_assignment(cost)
+        return float(cost[rows, cols].sum() / n)
+    # unequal uniform measures: the transport problem itself (a linear programme, exact)
+    from scipy.optimize import linprog
+
+    n, m = ea.size, eb.size
+    cost = np.abs(ea[:, None] - eb[None, :]) ** 2  # (n, m)
+    rows = scipy.sparse.kron(scipy.sparse.eye(n), np.ones((1, m)))  # sum_j P_ij = 1/n
+    cols = scipy.sparse.kron(np.ones((1, n)), scipy.sparse.eye(m))  # sum_i P_ij = 1/m
+    res = linprog(cost.ravel(), A_eq=scipy.sparse.vstack([rows, cols]).tocsr(),
+                  b_eq=np.concatenate([np.full(n, 1.0 / n), np.full(m, 1.0 / m)]),
+                  bounds=(0, None), method="highs")
+    if not res.success:  # pragma: no cover - the problem is always feasible and bounded
+        raise RuntimeError(f"wasserstein: the transport problem failed: {res.message}")
+    return float(res.fun)
 
 
 def _as_operator(A: Any, name: str) -> np.ndarray:
@@ -795,7 +856,8 @@ def _as_operator(A: Any, name: str) -> np.ndarray:
 def operator_distance(
     A: Any, B: Any, score_method: str = "euclidean", *, n_restarts: int | None = None,
     seed: int | None = 0, max_iter: int = 300, tol: float = DEFAULT_TOL,
-) -> float:
+    return_alignment: bool = False, wasserstein_padding: str = "zeros",
+) -> float | tuple[float, np.ndarray]:
     """DSA score between two operators (``HavokOperator`` or square matrices).
 
     Parameters
@@ -818,10 +880,24 @@ def operator_distance(
         over its last 10 iterations (converged: on the paper's sizes this saves a few
         percent of the iterations and changes distances by < 1e-7 of themselves). ``0``:
         run to ``max_iter`` unless the loss stops decreasing altogether.
+    return_alignment : bool, default False
+        Also return the orthogonal ``C`` found (dsa-metric's ``C_star``): with
+        ``a = A / ||A||_F`` and ``b = B / ||B||_F``, ``||a - C b C^T||_F`` is the returned
+        "euclidean" distance (the "angular" one is ``arccos(<a, C b C^T>)``). ``C`` maps
+        ``B``'s coordinates onto ``A``'s: a mode ``w`` of ``B`` (``b w = mu w``) is
+        compared with ``C w`` in ``A``. For ``HavokOperator`` inputs these are the
+        right-singular-vector coordinates of each fit (their signs are arbitrary; ``C``
+        absorbs them). Not for "wasserstein", which aligns no coordinates.
+    wasserstein_padding : {"zeros", "none"}, default "zeros"
+        For "wasserstein" between operators of different sizes: "zeros" pads the smaller
+        eigenvalue set with zeros (as dsa-metric's ``SimilarityTransformDist`` given the
+        two matrices); "none" transports the two sets as they are, uniform weights ``1/n``
+        and ``1/m`` (as dsa-metric's ``DSA`` class, which passes it the eigenvalues). The
+        same for operators of one size.
 
     Returns
     -------
-    float
+    float, or (float, numpy.ndarray of shape (r, r)) with ``return_alignment``
 
     Example
     -------
@@ -831,19 +907,34 @@ def operator_distance(
     >>> P, _ = np.linalg.qr(rng.standard_normal((6, 6)))
     >>> operator_distance(A, P @ A @ P.T) < 1e-8
     True
+    >>> d, C = operator_distance(A, P @ A @ P.T, return_alignment=True)
+    >>> bool(np.allclose(C @ C.T, np.eye(6)) and np.allclose(C @ P @ A @ P.T @ C.T, A))
+    True
+
+    Eigenvalue sets of different sizes, the two conventions:
+
+    >>> a, b = np.diag([1.0, 1.0]), np.diag([1.0, 1.0, 1.0, 1.0])
+    >>> operator_distance(a, b, "wasserstein"), operator_distance(a, b, "wasserstein",
+    ...                                                           wasserstein_padding="none")
+    (0.5, 0.0)
     """
     if score_method not in SCORE_METHODS:
         raise ValueError(f"score_method: expected one of {SCORE_METHODS}, got {score_method!r}")
+    _check_padding(wasserstein_padding)
     A = _as_operator(A, "A")
     B = _as_operator(B, "B")
     if score_method == "wasserstein":
-        return _wasserstein_eigs(np.linalg.eigvals(A), np.linalg.eigvals(B))
+        if return_alignment:
+            raise ValueError("return_alignment: score_method='wasserstein' compares eigenvalues "
+                             "and aligns no coordinates; use 'euclidean' or 'angular'")
+        return _wasserstein_eigs(np.linalg.eigvals(A), np.linalg.eigvals(B), wasserstein_padding)
     _check_same_size(A, B, score_method)
     max_iter = check_int(max_iter, "max_iter", minimum=0)
     tol = _check_tol(tol)
     # both run on one BLAS thread: r x r products are too small to gain from more, and
     # threads that wait on each other slow thousands of them down badly on shared cores
-    return _aligned_score(_unit(A), _unit(B), score_method, n_restarts, seed, max_iter, tol)
+    return _aligned_score(_unit(A), _unit(B), score_method, n_restarts, seed, max_iter, tol,
+                          bool(return_alignment))
 
 
 def _check_tol(tol: float) -> float:
@@ -875,14 +966,18 @@ def _unit(A: np.ndarray) -> _UnitOperator:
 
 def _aligned_score(uA: _UnitOperator, uB: _UnitOperator, score_method: str,
                    n_restarts: int | None, seed: int | None, max_iter: int,
-                   tol: float) -> float:
-    """The "euclidean" or "angular" score of :func:`operator_distance` from unit operators."""
+                   tol: float, alignment: bool = False) -> float | tuple[float, np.ndarray]:
+    """The "euclidean" or "angular" score of :func:`operator_distance` from unit operators
+    (with ``alignment``: ``(score, C)``)."""
     _check_same_size(uA.M, uB.M, score_method)
     with threadpool_limits(limits=1, user_api="blas"):
-        d = _procrustes(uA, uB, n_restarts=n_restarts, seed=seed, max_iter=max_iter, tol=tol)
+        d, C = _procrustes(uA, uB, n_restarts=n_restarts, seed=seed, max_iter=max_iter, tol=tol,
+                           alignment=True) if alignment else (
+            _procrustes(uA, uB, n_restarts=n_restarts, seed=seed, max_iter=max_iter, tol=tol),
+            None)
     if score_method == "angular":
-        return float(np.arccos(np.clip(1.0 - 0.5 * d * d, -1.0, 1.0)))
-    return d
+        d = float(np.arccos(np.clip(1.0 - 0.5 * d * d, -1.0, 1.0)))
+    return (d, C) if alignment else d
 
 
 # --------------------------------------------------------------------------------------
@@ -975,7 +1070,9 @@ def compare(
     progress: bool = True,
     n_jobs: int | None = None,
     dsa_metric_options: Mapping[str, Any] | None = None,
-) -> xr.DataArray:
+    return_alignment: bool = False,
+    wasserstein_padding: str | None = None,
+) -> xr.DataArray | tuple[xr.DataArray, xr.DataArray]:
     """DSA between systems: a labelled pairwise matrix, or one number for two systems.
 
     Parameters
@@ -1018,13 +1115,26 @@ def compare(
         one BLAS thread. The results do not depend on it.
     dsa_metric_options : mapping, optional
         Extra keyword arguments for dsa-metric's ``DSA`` (e.g. ``iters``, ``lr``).
+    return_alignment : bool, default False
+        Also return the orthogonal alignments (``backend="cabra"``, "euclidean" or
+        "angular" only): a DataArray ``C`` with dims ``(dim, dim_other, "mode",
+        "mode_other")`` such that ``C[i, j]`` is :func:`operator_distance`'s ``C`` for the
+        operators of systems ``i`` and ``j`` (unit-Frobenius ``a_i``, ``a_j``:
+        ``||a_i - C a_j C^T||_F = D[i, j]``). For ``X`` with itself ``C[j, i] = C[i, j]^T``
+        and the diagonal is the identity. The operators live in each fit's
+        right-singular-vector coordinates (:func:`fit_operator`).
+    wasserstein_padding : {"zeros", "none"} or None, default None
+        Operators of different sizes under "wasserstein" (see :func:`operator_distance`).
+        ``None``: each backend's own, "zeros" for "cabra" (as ``SimilarityTransformDist``),
+        "none" for "dsa-metric" (its ``DSA`` class scores the unpadded eigenvalue sets;
+        "zeros" is refused there).
 
     Returns
     -------
-    xarray.DataArray
+    xarray.DataArray, or (xarray.DataArray, xarray.DataArray) with ``return_alignment``
         dims ``(dim, dim_other)`` with the labels as coordinates (0-d if ``X`` and ``Y``
         are single systems); attrs record the method, parameters and backend. The
-        inputs are never modified.
+        inputs are never modified. With ``return_alignment``, the alignments as second item.
 
     Example
     -------
@@ -1041,6 +1151,15 @@ def compare(
         raise ValueError(f"score_method: expected one of {SCORE_METHODS}, got {score_method!r}")
     if backend not in BACKENDS:
         raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
+    if wasserstein_padding is None:
+        wasserstein_padding = "zeros" if backend == "cabra" else "none"
+    _check_padding(wasserstein_padding)
+    if backend == "dsa-metric" and wasserstein_padding == "zeros":
+        raise ValueError("wasserstein_padding='zeros' is not what dsa-metric's DSA class computes "
+                         "(it scores the unpadded eigenvalue sets): use backend='cabra' for it")
+    if return_alignment and (backend != "cabra" or score_method == "wasserstein"):
+        raise ValueError("return_alignment needs backend='cabra' and score_method 'euclidean' or "
+                         f"'angular', got backend={backend!r}, score_method={score_method!r}")
     single = _is_single(X, dim) and (Y is None or _is_single(Y, dim))
     if _is_single(X, dim) and Y is None:
         raise ValueError(
@@ -1091,10 +1210,12 @@ def compare(
                 return op
             return _unit(_as_operator(op, "operator"))  # decompositions once per operator
 
-        def score(a, b) -> float:
+        def score(a, b):
             if score_method == "wasserstein":
-                return operator_distance(a, b, score_method)
-            return _aligned_score(a, b, score_method, n_restarts, seed, max_iter, tol)
+                return operator_distance(a, b, score_method,
+                                         wasserstein_padding=wasserstein_padding)
+            return _aligned_score(a, b, score_method, n_restarts, seed, max_iter, tol,
+                                  bool(return_alignment))
 
         dists = _fit_and_align(
             reduced, pairs, fit, score,
@@ -1104,27 +1225,51 @@ def compare(
             tqdm(total=len(pairs), desc="DSA: comparing", disable=not progress, leave=False),
         )
         values = np.zeros((n_x, n_x if ys is None else len(ys)))
+        aligns: np.ndarray | None = None
+        if return_alignment:
+            r = rank if rank is not None else n_delays * reduced[0].shape[2]
+            aligns = np.zeros(values.shape + (r, r))
+            if ys is None:
+                aligns[np.arange(n_x), np.arange(n_x)] = np.eye(r)
         for (i, j), d in zip(pairs, dists):
+            if return_alignment:
+                d, C = d
+                if ys is None:
+                    aligns[i, j], aligns[j, i] = C, C.T
+                else:
+                    aligns[i, j - n_x] = C
             if ys is None:
                 values[i, j] = values[j, i] = d
             else:
                 values[i, j - n_x] = d
     attrs = dict(method="dsa", backend=backend, cabra_version=cabra_version(), **params)
+    if score_method == "wasserstein":
+        attrs["wasserstein_padding"] = wasserstein_padding
     if backend == "cabra":
         attrs.update(n_restarts=-1 if n_restarts is None else int(n_restarts), max_iter=int(max_iter),
                      tol=float(tol), seed=-1 if seed is None else int(seed))
     else:
         attrs.update(seed=-1 if seed is None else int(seed))
-        import DSA as _dsa_pkg  # already imported by the backend
-        attrs["dsa_metric_version"] = str(getattr(_dsa_pkg, "__version__", _dist_version("dsa-metric")))
+        # the distribution's version: 2.0.2's DSA.__version__ still says "2.0.0"
+        attrs["dsa_metric_version"] = _dist_version("dsa-metric")
     name = f"dsa_{score_method}"
+    mode, mode_other = dims.MODE, dims.other(dims.MODE)
     if single:
-        return xr.DataArray(values[0, 0], name=name, attrs=attrs)
+        out = xr.DataArray(values[0, 0], name=name, attrs=attrs)
+        if not return_alignment:
+            return out
+        return out, xr.DataArray(aligns[0, 0], dims=(mode, mode_other), name="alignment",
+                                 attrs=attrs)
     other = dims.other(dim)
-    return xr.DataArray(
+    out = xr.DataArray(
         values, dims=(dim, other), coords={dim: x_labels, other: y_labels},
         name=name, attrs=attrs,
     )
+    if not return_alignment:
+        return out
+    return out, xr.DataArray(aligns, dims=(dim, other, mode, mode_other),
+                             coords={dim: x_labels, other: y_labels}, name="alignment",
+                             attrs=attrs)
 
 
 def _n_jobs(n_jobs: int | None) -> int:

@@ -463,3 +463,111 @@ def test_tolerance_only_stops_converged_runs_earlier():
             dsa.operator_distance(A, B, tol=bad)
     D = dsa.compare([trials(0), trials(1)], n_delays=3, rank=6, tol=1e-5, progress=False)
     assert D.attrs["tol"] == 1e-5
+
+
+# ---------------------------------------------------------------- the alignment C
+@pytest.mark.parametrize("n", [1, 8, 60, 100, 150])
+def test_alignment_is_orthogonal_and_reproduces_the_distance(n):
+    """Every size regime of the solver (one entry; every start in both orientations;
+    every start one way; probe and polish both ways; one way): C is orthogonal, gives
+    the distance it is returned with, and asking for it changes no distance."""
+    rng = np.random.default_rng(n)
+    A, B = rng.standard_normal((2, n, n))
+    d, C = dsa.operator_distance(A, B, return_alignment=True)
+    assert C.shape == (n, n)
+    np.testing.assert_allclose(C @ C.T, np.eye(n), atol=1e-10)
+    a, b = A / np.linalg.norm(A), B / np.linalg.norm(B)
+    assert np.linalg.norm(a - C @ b @ C.T) == pytest.approx(d, abs=1e-10)
+    assert d == dsa.operator_distance(A, B)  # the same runs, bit for bit
+    ang, C2 = dsa.operator_distance(A, B, "angular", return_alignment=True)
+    np.testing.assert_array_equal(C2, C)
+    assert ang == pytest.approx(np.arccos(np.sum(a * (C @ b @ C.T))), abs=1e-10)
+
+
+@pytest.mark.parametrize("det", [1, -1])
+def test_alignment_maps_a_similarity_copy_back(det):
+    rng = np.random.default_rng(7)
+    n = 40
+    A = rng.standard_normal((n, n)) / np.sqrt(n)
+    P = random_orthogonal(rng, n, det)
+    d, C = dsa.operator_distance(A, P.T @ A @ P, return_alignment=True)
+    assert d <= 1e-5
+    np.testing.assert_allclose(C @ (P.T @ A @ P) @ C.T, A, atol=1e-4)
+    assert np.sign(np.linalg.det(C)) == det  # reaches either determinant component
+
+
+def test_compare_returns_the_alignments():
+    xs = {name: trials(s, n_time=40) for s, name in enumerate("abc")}
+    kw = dict(n_delays=4, rank=10, progress=False)
+    D, C = dsa.compare(xs, return_alignment=True, **kw)
+    np.testing.assert_array_equal(D.values, dsa.compare(xs, **kw).values)
+    assert C.dims == ("task", "task_other", "mode", "mode_other") and C.shape == (3, 3, 10, 10)
+    ops = {k: dsa.fit_operator(v, 4, rank=10).A_v for k, v in xs.items()}
+    for i in "abc":
+        for j in "abc":
+            c = C.sel(task=i, task_other=j).values
+            np.testing.assert_allclose(c @ c.T, np.eye(10), atol=1e-10)
+            a, b = (ops[k] / np.linalg.norm(ops[k]) for k in (i, j))
+            assert np.linalg.norm(a - c @ b @ c.T) == pytest.approx(
+                float(D.sel(task=i, task_other=j)), abs=1e-10)
+        np.testing.assert_array_equal(C.sel(task=i, task_other=i), np.eye(10))
+    np.testing.assert_array_equal(C.sel(task="a", task_other="b").values,
+                                  C.sel(task="b", task_other="a").values.T)
+    d1, c1 = dsa.compare(xs["a"], xs["b"], return_alignment=True, **kw)
+    assert c1.dims == ("mode", "mode_other") and float(d1) == float(D.sel(task="a", task_other="b"))
+    for bad in (dict(score_method="wasserstein"), dict(backend="dsa-metric")):
+        with pytest.raises(ValueError, match="return_alignment"):
+            dsa.compare(xs, return_alignment=True, **{**kw, **bad})
+    with pytest.raises(ValueError, match="return_alignment"):
+        dsa.operator_distance(ops["a"], ops["b"], "wasserstein", return_alignment=True)
+
+
+# ---------------------------------------------------------------- wasserstein, unequal sizes
+def test_wasserstein_unequal_sizes_both_conventions_match_dsa_metric():
+    """SimilarityTransformDist given two matrices zero-pads the smaller eigenvalue set;
+    given two eigenvalue sets (what the DSA class hands it) it does not. Ours: "zeros"
+    and "none"."""
+    import torch
+    from DSA.simdist import SimilarityTransformDist
+
+    rng = np.random.default_rng(3)
+    A = dsa.fit_operator(trials(0), n_delays=5, rank=5).A_v
+    B = dsa.fit_operator(trials(1), n_delays=5, rank=10).A_v
+    padded = dsa.operator_distance(A, B, "wasserstein")
+    unpadded = dsa.operator_distance(A, B, "wasserstein", wasserstein_padding="none")
+    sim = SimilarityTransformDist(score_method="wasserstein", device="cpu")
+    theirs_padded = sim.fit_score(torch.from_numpy(A).float(), torch.from_numpy(B).float())
+    ea, eb = (np.linalg.eigvals(M).astype(np.complex64) for M in (A, B))
+    theirs_unpadded = sim.fit_score(torch.from_numpy(ea), torch.from_numpy(eb))
+    assert padded == pytest.approx(float(theirs_padded), rel=1e-4, abs=1e-6)
+    assert unpadded == pytest.approx(float(theirs_unpadded), rel=1e-4, abs=1e-6)
+    assert abs(padded - unpadded) > 0.05  # the two conventions really differ here
+    # equal sizes: one number
+    C = dsa.fit_operator(trials(2), n_delays=5, rank=10).A_v
+    assert dsa.operator_distance(B, C, "wasserstein") == pytest.approx(
+        dsa.operator_distance(B, C, "wasserstein", wasserstein_padding="none"), abs=1e-12)
+    # "none" is the transport problem: a replicated assignment gives the same (sizes 2 : 4)
+    ea, eb = rng.standard_normal(2) + 1j * rng.standard_normal(2), rng.standard_normal(4) + 0j
+    cost = np.abs(np.repeat(ea, 2)[:, None] - eb[None, :]) ** 2
+    i, j = linear_sum_assignment(cost)
+    assert dsa._wasserstein_eigs(ea, eb, "none") == pytest.approx(cost[i, j].sum() / 4, abs=1e-12)
+    with pytest.raises(ValueError, match="wasserstein_padding"):
+        dsa.operator_distance(A, B, "wasserstein", wasserstein_padding="mean")
+
+
+def test_compare_wasserstein_padding_per_backend():
+    """Systems with 2 and 3 features and no rank cut: operators of sizes 4 and 6. The DSA
+    class (backend="dsa-metric") gives the unpadded score; ours gives either."""
+    rng = np.random.default_rng(0)
+    xs = {"a": rng.standard_normal((3, 40, 2)).cumsum(1),
+          "b": rng.standard_normal((3, 40, 3)).cumsum(1)}
+    kw = dict(n_delays=2, score_method="wasserstein", progress=False)
+    theirs = dsa.compare(xs, backend="dsa-metric", **kw)
+    none = dsa.compare(xs, wasserstein_padding="none", **kw)
+    zeros = dsa.compare(xs, **kw)
+    assert zeros.attrs["wasserstein_padding"] == "zeros" and none.attrs["wasserstein_padding"] == "none"
+    assert theirs.attrs["wasserstein_padding"] == "none"
+    assert (np.abs(none - theirs) <= 1e-6 + 1e-4 * np.abs(theirs)).all()
+    assert float(zeros[0, 1]) > 2 * float(none[0, 1])
+    with pytest.raises(ValueError, match="unpadded"):
+        dsa.compare(xs, backend="dsa-metric", wasserstein_padding="zeros", **kw)
