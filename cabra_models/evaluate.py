@@ -5,7 +5,10 @@
 * :func:`evaluate_student`: the student's held-out hand L1 to the teacher per task under its
   encoder's natural (argmax) codes and boundary, and which codes each task takes;
 * :func:`forced_codes`: hand L1 under every forced (extension, retraction) code pair (Figure 3);
-* :func:`adapter_ranks`: effective ranks of the core, per adapter and of their union (Figure 4B).
+* :func:`adapter_ranks`: effective ranks of the core, per adapter and of their union (Figure 4B), as
+  training records them (every adapter's Delta_k on every step);
+* :func:`rollout_ranks`: the same ranks from student rollouts with each open choice explicit (state,
+  epoch, centring, active steps only or all, the adapters averaged over).
 
 Training calls the first two as its periodic evaluation; ``python -m cabra_models eval-teacher``
 and ``eval-student`` print them for a checkpoint.
@@ -25,7 +28,7 @@ from cabra_models.tasks import FULL_TASKS, TASK_NAMES, eval_batches
 from cabra_models.teacher import Teacher
 
 __all__ = ["EXT", "RET", "adapter_ranks", "evaluate_student", "evaluate_teacher", "forced_codes",
-           "summarise_teacher"]
+           "rollout_ranks", "summarise_teacher"]
 
 EXT, RET = "ext", "ret"  # dimension names of the forced-code table
 
@@ -215,14 +218,15 @@ def forced_codes(student: Student, demos: Mapping):
         batch = batch_from_demonstrations(group)
         B = batch.obs.shape[0]
         enc = student.encode(batch.obs, batch.excitation, hard=True)
-        z = torch.zeros(P, P, B, 2, cfg.n_codes)
-        for i, e in enumerate(ext_codes):
+        rep = lambda x: x[None].expand(P, *x.shape).reshape(P * B, *x.shape[1:])  # noqa: E731
+        err = torch.empty(P, P, B)  # (ext, ret, B)
+        for i, e in enumerate(ext_codes):  # one extension code at a time: P * B rollouts in memory
+            z = torch.zeros(P, B, 2, cfg.n_codes)
+            z[:, :, 0, e] = 1.0
             for j, r in enumerate(ret_codes):
-                z[i, j, :, 0, e] = 1.0
-                z[i, j, :, 1, r] = 1.0
-        rep = lambda x: x[None].expand(P * P, *x.shape).reshape(P * P * B, *x.shape[1:])  # noqa: E731
-        dec = student.decode(rep(batch.cues), z.reshape(P * P * B, 2, cfg.n_codes), rep(enc.sigma))
-        err = (dec.hand - rep(batch.hand)).abs().sum(-1).mean(-1).reshape(P, P, B)  # (ext, ret, B)
+                z[j, :, 1, r] = 1.0
+            dec = student.decode(rep(batch.cues), z.reshape(P * B, 2, cfg.n_codes), rep(enc.sigma))
+            err[i] = (dec.hand - rep(batch.hand)).abs().sum(-1).mean(-1).reshape(P, B)
         for k in batch.task_index.unique().tolist():
             rows = batch.task_index == k
             sums[k] += err[:, :, rows].sum(-1).numpy()
@@ -237,3 +241,136 @@ def forced_codes(student: Student, demos: Mapping):
                         attrs={"units": "m", "method": "forced one-hot codes, natural boundary, closed loop",
                                "residual_form": cfg.residual_form,
                                "checkpoint_hash": weights_hash(student)})
+
+
+def _bootstrap_rank_ragged(trials: list[np.ndarray], n_boot: int, seed: int, threshold: float,
+                           center: bool) -> tuple[float, float, int]:
+    """Effective rank of trials of different lengths (each (T_i, H)): the rank of all of them pooled,
+    and the mean and standard deviation (ddof 1: the bootstrap standard error) over ``n_boot``
+    resamples of trials with replacement (their samples pooled)."""
+    from cabra_analysis.rank import effective_rank_np
+
+    trials = [t for t in trials if len(t)]
+    if not trials:
+        raise ValueError("no samples to take an effective rank of")
+    grams = np.stack([t.T.astype(np.float64) @ t.astype(np.float64) for t in trials])  # (n, H, H)
+    sums = np.stack([t.sum(0, dtype=np.float64) for t in trials])  # (n, H)
+    counts = np.array([len(t) for t in trials], dtype=float)
+    full = int(effective_rank_np(np.concatenate(trials), threshold, center))
+    rng = np.random.default_rng(seed)
+    boots = []
+    for _ in range(n_boot):
+        w = np.bincount(rng.integers(0, len(trials), len(trials)), minlength=len(trials)).astype(float)
+        gram = np.tensordot(w, grams, 1)
+        if center:
+            n = w @ counts
+            mean = (w @ sums) / n
+            gram = gram - n * np.outer(mean, mean)
+        s2 = np.clip(np.linalg.eigvalsh(0.5 * (gram + gram.T))[::-1], 0, None)
+        frac = np.cumsum(s2) / s2.sum()
+        boots.append(int(np.sum(frac < threshold - 1e-12) + 1))
+    boots = np.asarray(boots, dtype=float)
+    return float(boots.mean()), float(boots.std(ddof=1)) if n_boot > 1 else 0.0, full
+
+
+@torch.no_grad()
+def rollout_ranks(student: Student, ds, *, state: str = "core", epoch: str | None = "movement",
+                  time_stride: int = 1, center: bool = True, active_only: bool = True, adapters: str = "used",
+                  n_boot: int = 10, seed: int = 0, threshold: float = 0.95) -> dict:
+    """Effective ranks of Figure 4B from :func:`~cabra_models.rollout.student_rollouts`, with every
+    choice the paper leaves open made explicit.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        Student rollouts (``core``, ``hidden``, ``delta``, ``segment_codes``, ``sigma``, ``epoch``).
+    state : {"core", "hidden"}
+        The manifold: the core state h_t, or the perturbed state h~_t the readout reads.
+    epoch : str or None
+        Only the samples of this epoch (``"movement"``); ``None``: every step (sample 0, the reset
+        state, is always left out).
+    time_stride : int
+        Every ``time_stride``-th of those samples.
+    center : bool
+        Centre each unit over the samples (PCA variance) or not (second moment).
+    active_only : bool
+        Adapter k's perturbation Delta_k(h_t) only on the steps where k is the active code (the
+        perturbation the network felt, ``delta``); ``False``: Delta_k(h_t) of every adapter on every
+        sample (what training recorded, :func:`adapter_ranks`).
+    adapters : {"used", "all"}
+        The per-adapter rank averaged over the adapters some trial uses, or over all K.
+    n_boot, seed, threshold
+        Bootstrap over trials (resampled with replacement), its seed, and the variance fraction.
+
+    Returns
+    -------
+    dict with ``core_mean``/``core_se``/``core_full`` (the manifold, ``state``), ``adapter_mean``/
+    ``adapter_se`` (averaged over the adapters), ``union_mean``/``union_se``/``union_full`` (every
+    adapter's samples together), ``per_adapter`` (code -> rank of all trials pooled), ``adapters``
+    (the codes averaged over) and the settings.
+
+    Example
+    -------
+    >>> from cabra_models.rollout import student_rollouts
+    >>> from cabra_models.shipped import load_student, load_teacher
+    >>> student = load_student()
+    >>> ds = student_rollouts(student, load_teacher(), ["FullReach", "Figure8"], directions=[0.0, 1.0, 2.0])
+    >>> r = rollout_ranks(student, ds, n_boot=3)
+    >>> r["adapters"], r["core_mean"] > r["adapter_mean"]
+    ([1, 3, 6, 7], True)
+    """
+    from cabra_analysis import dims
+
+    if state not in ("core", "hidden"):
+        raise ValueError(f'state: expected "core" or "hidden", got {state!r}')
+    if adapters not in ("used", "all"):
+        raise ValueError(f'adapters: expected "used" or "all", got {adapters!r}')
+    missing = [v for v in (state, "delta", "segment_codes", "sigma") if v not in ds]
+    if missing:
+        raise ValueError(f"ds: student rollouts need the variable(s) {missing} (from student_rollouts)")
+    keep = np.arange(ds.sizes[dims.TIME]) > 0
+    if epoch is not None:
+        labels = ds["epoch"].values
+        if epoch not in set(labels):
+            raise ValueError(f"epoch: {epoch!r} is not one of {sorted(set(labels))}")
+        keep &= labels == epoch
+    idx = np.flatnonzero(keep)[::time_stride]
+    lead = (dims.TASK, dims.CONDITION, dims.REPEAT)
+
+    def trials(name: str) -> np.ndarray:  # (N, T', H)
+        x = ds[name].transpose(*lead, dims.TIME, ...).values[:, :, :, idx]
+        return x.reshape(-1, len(idx), x.shape[-1])
+
+    cfg = student.config
+    H, K = cfg.n_hidden, cfg.n_codes
+    man = trials(state)
+    codes = ds["segment_codes"].transpose(*lead, "segment").values.reshape(-1, 2)  # (N, M)
+    seg = (ds["sigma"].transpose(*lead, dims.TIME).values.reshape(len(codes), -1)[:, idx] > 0.5).astype(int)
+    active = np.take_along_axis(codes, seg, 1)  # (N, T') the active code at each kept sample
+    out: dict = {"state": state, "epoch": "all" if epoch is None else epoch, "time_stride": int(time_stride),
+                 "center": bool(center), "active_only": bool(active_only), "adapter_set": adapters,
+                 "n_trials": int(len(man)), "n_samples_per_trial": int(len(idx))}
+    out["core_mean"], out["core_se"], out["core_full"] = _bootstrap_rank_ragged(list(man), n_boot, seed,
+                                                                                threshold, center)
+    used = sorted({int(c) for c in np.unique(active)})
+    ks = used if adapters == "used" else list(range(K))
+    per_k: dict[int, list[np.ndarray]] = {}
+    if active_only:
+        delta = trials("delta")
+        for k in ks:
+            per_k[k] = [d[a == k] for d, a in zip(delta, active)]
+    else:
+        h = torch.as_tensor(trials("core")).reshape(-1, H)
+        for k in ks:
+            dk = (torch.tanh(h @ student.adapter_in[k].T) @ student.adapter_out[k].T).reshape(man.shape)
+            per_k[k] = list(dk.numpy())
+    stats = {k: _bootstrap_rank_ragged(v, n_boot, seed, threshold, center) for k, v in per_k.items()
+             if any(len(x) for x in v)}
+    out["adapters"] = sorted(stats)
+    out["per_adapter"] = {k: s[2] for k, s in stats.items()}
+    out["adapter_mean"] = float(np.mean([s[0] for s in stats.values()]))
+    out["adapter_se"] = float(np.mean([s[1] for s in stats.values()]))
+    union = [np.concatenate([per_k[k][i] for k in stats]) for i in range(len(man))]
+    out["union_mean"], out["union_se"], out["union_full"] = _bootstrap_rank_ragged(union, n_boot, seed,
+                                                                                   threshold, center)
+    return out

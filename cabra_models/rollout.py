@@ -3,6 +3,11 @@
 * :func:`teacher_rollouts` runs the teacher on chosen tasks, directions and repeats and returns
   a Dataset in :mod:`cabra_analysis.rollouts`' schema (hidden state, hand, target, excitations,
   inputs), deterministic given a seed.
+* :func:`student_rollouts` runs the student on the teacher's demonstrations (the encoder reads
+  them, argmax codes and boundary; the decoder runs in closed loop) and returns the same schema
+  with the student's core and perturbed states, the active adapter perturbation, the codes, their
+  probabilities and the boundary distribution beside the teacher's hand;
+  :func:`student_rollouts_from_demonstrations` does it for demonstrations already recorded.
 * :func:`record_demonstrations` records what the student learns from: teacher rollouts of the
   five compound tasks with a 200-step movement (observations without the rule, muscle
   commands, hand), reproducible from a seed; :func:`batch_from_demonstrations` makes them the
@@ -22,11 +27,13 @@ import torch
 from cabra_models import __version__
 from cabra_models.arm import MUSCLE_NAMES
 from cabra_models.checkpoint import weights_hash
-from cabra_models.tasks import DELAYS, FULL_TASKS, TrialBatch, compound_batch, direction_grid, make_batch
-from cabra_models.student import StudentBatch
+from cabra_models.tasks import (COMPOUND_STEPS, CUE_SLICE, DELAYS, FULL_TASKS, STABLE_STEPS, TASK_INPUT_NAMES,
+                                TrialBatch, compound_batch, direction_grid, make_batch)
+from cabra_models.student import Student, StudentBatch
 from cabra_models.teacher import INPUT_NAMES, OBSERVATION_CUES, OBSERVATION_SLICE, Teacher
 
-__all__ = ["Demonstrations", "batch_from_demonstrations", "group_by_delay", "record_demonstrations",
+__all__ = ["Demonstrations", "batch_from_demonstrations", "check_demonstrations", "group_by_delay",
+           "record_demonstrations", "student_rollouts", "student_rollouts_from_demonstrations",
            "teacher_rollouts"]
 
 def _seeded(seed: int, *keys: int) -> torch.Generator:
@@ -211,3 +218,266 @@ def group_by_delay(demos: Mapping) -> dict[int, list]:
     for (task, D), d in sorted(demos.items(), key=lambda kv: (kv[0][1], FULL_TASKS.index(kv[0][0]))):
         groups.setdefault(D, []).append(d)
     return groups
+
+
+# ---------------------------------------------------------------------- student rollouts
+SEGMENT = "segment"  # dimension of the per-segment codes (extension, retraction)
+CUE = "cue"  # dimension of the decoder's task inputs (speed, go cue, visual target)
+EPOCHS = ("stable", "delay", "movement", "hold")
+
+
+def check_demonstrations(d: Demonstrations, name: str = "demonstrations") -> Demonstrations:
+    """Check that one :class:`Demonstrations` has the shapes of a compound trial; return it.
+
+    The trials hold ``L = 50 + delay + 200`` steps: ``obs`` (N, L, 18), ``cues`` (N, L, 4),
+    ``excitation`` (N, L, 6), ``hand`` (N, L + 1, 2), ``direction`` (N,), and the go step and
+    midpoint of that delay.
+
+    Example
+    -------
+    >>> from cabra_models.teacher import TeacherConfig
+    >>> d = record_demonstrations(Teacher(TeacherConfig(n_hidden=8)), tasks=["FullReach"], delays=[25])["FullReach", 25]
+    >>> check_demonstrations(d) is d
+    True
+    >>> d.hand = d.hand[:, :-1]
+    >>> check_demonstrations(d)
+    Traceback (most recent call last):
+    ...
+    ValueError: demonstrations FullReach (delay 25): hand has shape (16, 275, 2), expected (16, 276, 2)
+    """
+    from cabra_models.teacher import OBSERVATION_SIZE
+
+    if not isinstance(d, Demonstrations):
+        raise TypeError(f"{name}: expected Demonstrations, got {type(d).__name__}")
+    if d.obs.ndim != 3:
+        raise ValueError(f"{name} {d.task} (delay {d.delay_steps}): obs has shape {tuple(d.obs.shape)}, "
+                         f"expected (trials, steps, {OBSERVATION_SIZE})")
+    N = d.obs.shape[0]
+    want_L = 2 * STABLE_STEPS + d.delay_steps + COMPOUND_STEPS
+    want = {"obs": (N, want_L, OBSERVATION_SIZE), "cues": (N, want_L, CUE_SLICE.stop - CUE_SLICE.start),
+            "excitation": (N, want_L, len(MUSCLE_NAMES)), "hand": (N, want_L + 1, 2), "direction": (N,)}
+    for field_name, shape in want.items():
+        got = tuple(getattr(d, field_name).shape)
+        if got != shape:
+            raise ValueError(f"{name} {d.task} (delay {d.delay_steps}): {field_name} has shape {got}, "
+                             f"expected {shape}")
+    if d.go_step != STABLE_STEPS + d.delay_steps or d.midpoint != d.go_step + COMPOUND_STEPS // 2:
+        raise ValueError(f"{name} {d.task} (delay {d.delay_steps}): go step {d.go_step} and midpoint "
+                         f"{d.midpoint} do not belong to a {COMPOUND_STEPS}-step movement after delay "
+                         f"{d.delay_steps}")
+    return d
+
+
+def _epoch_labels(go_step: int, n_steps: int) -> np.ndarray:
+    """Epoch of each sample (sample 0 the reset, in the stable epoch; sample t + 1 after step t)."""
+    step = np.maximum(np.arange(n_steps + 1) - 1, 0)
+    bounds = np.array([STABLE_STEPS, go_step, go_step + COMPOUND_STEPS])
+    return np.array(EPOCHS, dtype=object)[np.searchsorted(bounds, step, side="right")].astype(str)
+
+
+@torch.no_grad()
+def student_rollouts_from_demonstrations(student: Student, demos: Mapping, *, repeats: int = 1,
+                                         teacher_hash: str = "none", noise: bool = False, seed: int = 0):
+    """The student's closed-loop rollouts on recorded demonstrations, as an xarray Dataset.
+
+    ``demos`` maps (task, delay) to :class:`Demonstrations` of one delay, each with
+    ``conditions x repeats`` trials (condition-major: trial ``c * repeats + r``), all tasks on the
+    same directions. See :func:`student_rollouts` for the variables.
+
+    Example
+    -------
+    >>> from cabra_models.student import StudentConfig
+    >>> from cabra_models.teacher import TeacherConfig
+    >>> demos = record_demonstrations(Teacher(TeacherConfig(n_hidden=8)), tasks=["FullReach"], delays=[25],
+    ...                               directions=[0.0, 1.0])
+    >>> ds = student_rollouts_from_demonstrations(Student(StudentConfig(n_hidden=8)), demos)
+    >>> ds["core"].dims, ds["code_probs"].shape
+    (('task', 'condition', 'repeat', 'time', 'unit'), (1, 2, 1, 2, 10))
+    """
+    import xarray as xr
+
+    from cabra_analysis.rollouts import validate_rollouts
+    from cabra_models.segmentation import phase_mask_logits
+
+    if not isinstance(student, Student):
+        raise TypeError(f"student: expected a cabra_models.student.Student, got {type(student).__name__}")
+    if not isinstance(repeats, (int, np.integer)) or repeats < 1:
+        raise ValueError(f"repeats: expected an int >= 1, got {repeats!r}")
+    if not demos:
+        raise ValueError("demos: no demonstrations given")
+    items = [(task, check_demonstrations(d)) for (task, _), d in demos.items()]
+    delays = {d.delay_steps for _, d in items}
+    if len(delays) != 1:
+        raise ValueError(f"demos: all demonstrations must share one delay (one time axis), got {sorted(delays)}")
+    first = items[0][1]
+    N = first.obs.shape[0]
+    if N % repeats:
+        raise ValueError(f"demos: {N} trials per task is not a multiple of repeats={repeats}")
+    for task, d in items:
+        if d.task != task:
+            raise ValueError(f"demos: key {task!r} holds demonstrations of {d.task!r}")
+        if d.obs.shape[0] != N or not torch.equal(d.direction, first.direction):
+            raise ValueError(f"demos: {task} has other trials than {first.task} "
+                             f"({d.obs.shape[0]} vs {N}, or other directions); all tasks need the same")
+    C, R = N // repeats, int(repeats)
+    grid = first.direction.reshape(C, R).double().numpy()
+    phis = grid[:, 0]
+    if not np.all(grid == phis[:, None]):
+        raise ValueError("demos: the repeats of a condition must share its direction (trials condition-major)")
+    cfg = student.config
+    H, K, M = cfg.n_hidden, cfg.n_codes, cfg.n_segments
+    L = first.n_steps
+    D = first.delay_steps
+    was = student.training
+    student.eval()
+    out: dict[str, list] = {k: [] for k in ("hidden", "core", "delta", "hand", "teacher_hand", "target",
+                                            "excitation", "teacher_excitation", "cues", "codes", "boundary",
+                                            "sigma", "segment_codes", "code_probs", "boundary_step",
+                                            "task_probs")}
+    nan = float("nan")
+    try:
+        for task, d in items:
+            batch = batch_from_demonstrations(d)
+            enc = student.encode(batch.obs, batch.excitation, hard=True)
+            dec = student.decode(batch.cues, enc.z, enc.sigma, record_core=True)
+            zero = torch.zeros(N, 1, H)
+            hidden = torch.cat([zero, dec.hidden.float()], 1)  # (N, L+1, H) h~, sample 0 the reset state 0
+            core = torch.cat([zero, dec.core.float()], 1)  # (N, L+1, H) h
+            if not cfg.use_adapters:
+                delta = torch.zeros_like(hidden)
+            elif cfg.residual_form == "perturb":
+                delta = hidden - core  # h~_t = h_t + D_t
+            else:  # accumulate: h~_t = h~_{t-1} + D_t
+                delta = torch.cat([zero, hidden[:, 1:] - hidden[:, :-1]], 1)
+            pad = lambda x: torch.cat([torch.full_like(x[:, :1], nan), x], 1)  # noqa: E731  step t -> sample t+1
+            p_b = torch.softmax(enc.boundary_logits.masked_fill(
+                torch.arange(L) == 0, float("-inf")), -1)  # (N, L), step 0 excluded
+            target = compound_batch(task, None, delay_steps=D, directions=d.direction.double().numpy()).target
+            probs = torch.softmax(phase_mask_logits(enc.code_logits, cfg.phase_split), -1)  # (N, M, K)
+            parts = {"hidden": hidden, "core": core, "delta": delta, "hand": dec.hand, "teacher_hand": batch.hand,
+                     "target": target, "excitation": pad(dec.excitation), "teacher_excitation": pad(batch.excitation),
+                     "cues": pad(batch.cues), "codes": pad(student.mixing_weights(enc.z, enc.sigma)),
+                     "boundary": pad(p_b[..., None])[..., 0], "sigma": pad(enc.sigma[..., None])[..., 0],
+                     "segment_codes": enc.z.argmax(-1), "code_probs": probs,
+                     "boundary_step": enc.boundary.argmax(-1), "task_probs": torch.softmax(enc.task_logits, -1)}
+            for k, v in parts.items():
+                v = v.detach()
+                v = v.float() if v.is_floating_point() else v
+                out[k].append(v.reshape(C, R, *v.shape[1:]).numpy())
+    finally:
+        student.train(was)
+    lead = ("task", "condition", "repeat", "time")
+    trial = lead[:3]
+    stack = lambda k: np.stack(out[k])  # noqa: E731
+    tasks = [t for t, _ in items]
+    dt = float(student.arm.dt)
+    ds = xr.Dataset(
+        {"hidden": (lead + ("unit",), stack("hidden")),
+         "core": (lead + ("unit",), stack("core")),
+         "delta": (lead + ("unit",), stack("delta")),
+         "hand": (lead + ("xy",), stack("hand")),
+         "teacher_hand": (lead + ("xy",), stack("teacher_hand")),
+         "target": (lead + ("xy",), stack("target")),
+         "excitation": (lead + ("muscle",), stack("excitation")),
+         "teacher_excitation": (lead + ("muscle",), stack("teacher_excitation")),
+         "cues": (lead + (CUE,), stack("cues")),
+         "codes": (lead + ("code",), stack("codes")),
+         "boundary": (lead, stack("boundary")),
+         "sigma": (lead, stack("sigma")),
+         "segment_codes": (trial + (SEGMENT,), stack("segment_codes").astype(np.int64)),
+         "code_probs": (trial + (SEGMENT, "code"), stack("code_probs")),
+         "boundary_step": (trial, stack("boundary_step").astype(np.int64)),
+         "task_probs": (trial + ("task_class",), stack("task_probs"))},
+        coords={"task": tasks, "condition": np.arange(C), "direction": ("condition", phis),
+                "repeat": np.arange(R), "time": np.arange(L + 1) * dt,
+                "epoch": ("time", _epoch_labels(first.go_step, L)),
+                "unit": np.arange(H), "muscle": list(MUSCLE_NAMES), "xy": ["x", "y"],
+                CUE: list(TASK_INPUT_NAMES[CUE_SLICE]), "code": np.arange(K), SEGMENT: np.arange(M),
+                "task_class": list(FULL_TASKS[:cfg.n_tasks])},
+        attrs={"model": "student", "checkpoint_hash": weights_hash(student), "teacher_checkpoint_hash": teacher_hash,
+               "seed": int(seed), "cabra_version": __version__, "dt": dt, "delay_steps": int(D),
+               "go_step": int(first.go_step), "midpoint": int(first.midpoint), "noise": int(noise),
+               "repeats": R, "residual_form": cfg.residual_form,
+               "conditions": f"{len(tasks)} tasks x {C} directions x {R} repeats, delay {D}, "
+                             f"{COMPOUND_STEPS}-step movement, teacher noise {'on' if noise else 'off'}",
+               "encoder": "natural codes and boundary: argmax (student.encode(hard=True))",
+               "time_convention": "sample 0 is the reset; sample t+1 follows step t, whose inputs, excitation, "
+                                  "codes and boundary probability are stored at t+1 (NaN at sample 0); hidden, "
+                                  "core and delta are 0 at sample 0 (the LSTM's initial state)",
+               "delta": "h~_t - h_t (perturb) or h~_t - h~_{t-1} (accumulate): the active adapter perturbation",
+               "codes": "per step: each code's weight (1 - sigma_t) z_0 + sigma_t z_1 (one-hot under argmax codes)"},
+    )
+    ds["time"].attrs["units"] = "s"
+    ds["direction"].attrs["units"] = "rad"
+    return validate_rollouts(ds)
+
+
+@torch.no_grad()
+def student_rollouts(student: Student, teacher: Teacher, tasks: Sequence[str] = FULL_TASKS, *,
+                     directions: Sequence[float] | None = None, repeats: int = 1, delay_steps: int = 50,
+                     noise: bool = False, seed: int = 0):
+    """The student's closed-loop rollouts on the teacher's demonstrations, as an xarray Dataset.
+
+    The teacher records the demonstrations (:func:`record_demonstrations`; ``noise=True`` turns its
+    training noise on, and the repeats of a direction then differ by noise), the student's encoder
+    reads them (natural codes and boundary: ``student.encode(..., hard=True)``) and its decoder runs
+    in closed loop under them (``student.decode(..., record_core=True)``).
+
+    Parameters
+    ----------
+    tasks : sequence of str
+        Compound tasks (of ``FULL_TASKS``); a 200-step movement each.
+    directions : sequence of float, optional
+        Reach directions (rad); default the 32 test directions.
+    repeats : int
+        Trials per task and direction.
+    delay_steps : int
+        The one delay of every trial (so all share the time axis, ``L + 1 = 251 + delay_steps`` samples).
+    noise : bool
+        The teacher's training noise in the demonstrations.
+    seed : int
+        Seeds that noise: same seed, same dataset.
+
+    Returns
+    -------
+    xarray.Dataset
+        In :mod:`cabra_analysis.rollouts`' schema, time as in :func:`teacher_rollouts` (sample 0 the
+        reset, sample t + 1 after step t; coordinate ``epoch`` on ``time`` names each sample's epoch,
+        attrs ``go_step`` and ``midpoint``). Over (task, condition, repeat, time, ...): ``hidden``
+        (the perturbed state h~_t the readout reads), ``core`` (h_t), ``delta`` (the active adapter
+        perturbation), ``hand``, ``teacher_hand``, ``target``, ``excitation``, ``teacher_excitation``,
+        ``cues`` (the decoder's task inputs), ``codes`` (each code's weight at each step),
+        ``boundary`` (p(b), the encoder's boundary distribution over steps) and ``sigma`` (the
+        segment-1 mask). Per trial: ``segment_codes`` (segment: the argmax code of each segment),
+        ``code_probs`` (segment, code: p(z), phase mask applied), ``boundary_step`` (argmax of p(b)) and
+        ``task_probs`` (p(task)). Attrs: both networks' ``weights_hash`` (``checkpoint_hash``,
+        ``teacher_checkpoint_hash``), ``seed``, ``conditions``, ``noise``.
+
+    Example
+    -------
+    >>> from cabra_models.shipped import load_student, load_teacher
+    >>> ds = student_rollouts(load_student(), load_teacher(), ["FullReach"], directions=[0.0])
+    >>> ds["segment_codes"].values.tolist()
+    [[[[3, 7]]]]
+    >>> bool(abs(ds["hand"] - ds["teacher_hand"]).sum("xy").mean() < 0.01)
+    True
+    """
+    if not isinstance(teacher, Teacher):
+        raise TypeError(f"teacher: expected a cabra_models.teacher.Teacher, got {type(teacher).__name__}")
+    tasks = list(tasks)
+    if not tasks:
+        raise ValueError("tasks: expected at least one of FULL_TASKS")
+    bad = [t for t in tasks if t not in FULL_TASKS]
+    if bad:
+        raise ValueError(f"tasks: the student's tasks are {FULL_TASKS}, got {bad}")
+    phis = np.asarray(direction_grid("test") if directions is None else directions, dtype=np.float64)
+    if phis.ndim != 1 or phis.size == 0 or not np.all(np.isfinite(phis)):
+        raise ValueError(f"directions: expected a non-empty 1-D sequence of finite angles (rad), got shape {phis.shape}")
+    if not isinstance(repeats, (int, np.integer)) or repeats < 1:
+        raise ValueError(f"repeats: expected an int >= 1, got {repeats!r}")
+    if not isinstance(delay_steps, (int, np.integer)) or delay_steps < 1:
+        raise ValueError(f"delay_steps: expected an int >= 1, got {delay_steps!r}")
+    demos = record_demonstrations(teacher, tasks=tasks, delays=[int(delay_steps)], directions=np.repeat(phis, repeats),
+                                  noise=noise, seed=seed)
+    return student_rollouts_from_demonstrations(student, demos, repeats=repeats, teacher_hash=weights_hash(teacher),
+                                                noise=noise, seed=seed)
