@@ -3,7 +3,9 @@
 For each figure of :data:`figures.registry.FIGURES` (or those named by ``--only``) it runs
 ``prepare()`` (cached), ``draw()`` and ``numbers()``, writes ``<name>.png`` and ``<name>.pdf``
 into ``--out`` (default ``out/figures`` at the repository root), and at the end writes
-``numbers.md`` and ``numbers.json`` (ours beside the paper's). A figure whose input is missing is
+``numbers.md`` and ``numbers.json`` (ours beside the paper's) and ``index.html``, a gallery: each
+figure with its caption (the panels and the choices, from its module's docstring) and its numbers
+beside the paper's. A figure whose input is missing is
 reported by name, with the missing file and the command that makes it; a figure that fails
 otherwise is reported with its traceback; the other figures still render. The exit status is 0
 when every selected figure rendered, 1 otherwise (2 for a bad command line).
@@ -18,7 +20,9 @@ Examples
 from __future__ import annotations
 
 import argparse
+import html
 import logging
+import re
 import sys
 import time
 from dataclasses import dataclass, field
@@ -29,11 +33,11 @@ from tqdm.auto import tqdm
 from tqdm.contrib.logging import logging_redirect_tqdm
 
 from figures import style
-from figures.numbers import Number, build_report, write_report
+from figures.numbers import Number, build_report, format_value, write_report
 from figures.paths import CACHE_DIR, OUT_DIR, MissingInput
 from figures.registry import FIGURES, FigureSpec, select
 
-__all__ = ["Outcome", "main", "render", "render_all"]
+__all__ = ["Outcome", "caption_html", "main", "render", "render_all", "write_gallery", "write_thumbnails"]
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +60,10 @@ class Outcome:
         The figure's headline numbers (empty unless rendered).
     seconds : float
         Wall time.
+    title : str
+        The figure's title (from the registry).
+    caption : str
+        The figure module's docstring (what each panel shows, the choices it made), for the gallery.
     """
 
     name: str
@@ -64,6 +72,8 @@ class Outcome:
     files: list[Path] = field(default_factory=list)
     numbers: list[Number] = field(default_factory=list)
     seconds: float = 0.0
+    title: str = ""
+    caption: str = ""
 
     @property
     def ok(self) -> bool:
@@ -105,24 +115,142 @@ def render(spec: FigureSpec, out_dir: Path, cache_dir: Path = CACHE_DIR, refresh
     'rendered'
     """
     t0 = time.perf_counter()
+    info = dict(title=spec.title)
     try:
         mod = spec.load()
+        info["caption"] = mod.__doc__ or ""
         data = mod.prepare(cache_dir=cache_dir, refresh=refresh)
         fig = mod.draw(data)
         files = style.save(fig, out_dir, spec.name, formats)
         nums = list(mod.numbers(data))
     except MissingInput as err:
-        return Outcome(spec.name, "missing input", str(err), seconds=time.perf_counter() - t0)
+        return Outcome(spec.name, "missing input", str(err), seconds=time.perf_counter() - t0, **info)
     except Exception as err:  # reported with its traceback and in the exit status
         log.exception("%s failed", spec.name)
         return Outcome(spec.name, "failed", f"{type(err).__name__}: {err}",
-                       seconds=time.perf_counter() - t0)
+                       seconds=time.perf_counter() - t0, **info)
     bad = [n.id for n in nums if n.figure != spec.name]
     if bad:
         return Outcome(spec.name, "failed", f"numbers {bad} do not name figure {spec.name}",
-                       seconds=time.perf_counter() - t0)
+                       seconds=time.perf_counter() - t0, **info)
     return Outcome(spec.name, "rendered", files=files, numbers=nums,
-                   seconds=time.perf_counter() - t0)
+                   seconds=time.perf_counter() - t0, **info)
+
+
+def _inline(text: str) -> str:
+    """Escape ``text`` and turn reST literals and roles into ``<code>``."""
+    text = html.escape(text, quote=False)
+    text = re.sub(r":\w+:`~?([^`]+)`", lambda m: f"<code>{m.group(1).split('.')[-1]}</code>", text)
+    text = re.sub(r"``([^`]+)``", r"<code>\1</code>", text)
+    return re.sub(r"`([^`]+)`", r"<code>\1</code>", text)
+
+
+def caption_html(doc: str) -> str:
+    """A figure module's docstring, up to its Examples, as HTML: the first line as the lead,
+    underlined headings, ``- `` lists, and panel entries (a short line, then indented text).
+
+    Examples
+    --------
+    >>> print(caption_html("Title.\\n\\nPanels\\n------\\nA\\n    The ``x``.\\n\\nChoices\\n-------\\n- one\\n"))
+    <p class="lead">Title.</p>
+    <h4>Panels</h4>
+    <p><b>A</b> The <code>x</code>.</p>
+    <h4>Choices</h4>
+    <ul><li>one</li></ul>
+    """
+    doc = re.split(r"\n(?:Examples?|Example)\n-+\n", "\n" + doc.strip("\n"), maxsplit=1)[0]
+    out: list[str] = []
+    blocks = [b for b in re.split(r"\n\s*\n", doc) if b.strip()]
+    for i, block in enumerate(blocks):
+        lines = block.split("\n")
+        if len(lines) >= 2 and set(lines[1].strip()) <= {"-", "="} and lines[1].strip():
+            out.append(f"<h4>{_inline(lines[0].strip())}</h4>")
+            lines = lines[2:]
+            if not lines:
+                continue
+        if i == 0 and not out:
+            out.append(f'<p class="lead">{_inline(" ".join(x.strip() for x in lines if x.strip()))}</p>')
+            continue
+        if lines[0].lstrip().startswith("- "):
+            items, cur = [], []
+            for line in lines:
+                if line.lstrip().startswith("- "):
+                    if cur:
+                        items.append(" ".join(cur))
+                    cur = [line.lstrip()[2:].strip()]
+                elif line.strip():
+                    cur.append(line.strip())
+            items.append(" ".join(cur))
+            items = [x.strip() for x in items]
+            out.append("<ul>" + "".join(f"<li>{_inline(x)}</li>" for x in items) + "</ul>")
+            continue
+        entries, cur = [], None  # panel entries: a short unindented line, then indented text
+        for line in lines:
+            if line and not line.startswith(" ") and len(line.split()) <= 4 and not line.rstrip().endswith("."):
+                cur = [line.strip(), []]
+                entries.append(cur)
+            elif cur is not None:
+                cur[1].append(line.strip())
+            else:
+                entries.append([None, [line.strip()]])
+                cur = None
+        for head, body in entries:
+            text = _inline(" ".join(body))
+            out.append(f"<p><b>{_inline(head)}</b> {text}</p>" if head else f"<p>{text}</p>")
+    return "\n".join(out)
+
+
+_CSS = """body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}
+img{max-width:100%;border:1px solid #ddd}table{border-collapse:collapse;font-size:0.85em;margin:0.5em 0 2em}
+td,th{border:1px solid #ccc;padding:0.2em 0.5em;text-align:left;vertical-align:top}th{background:#f3f3f3}
+.lead{font-weight:bold}.status{color:#a00}section{margin-bottom:3em}code{font-size:0.9em}"""
+
+
+def write_gallery(outcomes: Sequence[Outcome], rows: Sequence[dict], out_dir: Path) -> Path:
+    """Write ``index.html`` into ``out_dir``: each figure (its PNG, linked to its PDF), its caption and
+    its rows of the numbers report (ours beside the paper's); figures not rendered say why.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> o = Outcome("fig9", "missing input", "missing input data/x", title="Demo", caption="Demo.")
+    >>> path = write_gallery([o], [], Path(tempfile.mkdtemp()))
+    >>> "missing input data/x" in path.read_text()
+    True
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    parts = ["<!doctype html><html><head><meta charset='utf-8'><title>cabra figures</title>",
+             f"<style>{_CSS}</style></head><body><h1>cabra: the paper's figures, reproduced</h1>",
+             "<p>Written by <code>python -m figures.make_all</code>. Each figure with its caption and its "
+             "numbers beside the paper's (<code>~</code>: the paper's value is approximate; — : none given). "
+             "All rows: <a href='numbers.md'>numbers.md</a>, <a href='numbers.json'>numbers.json</a>.</p>"]
+    for o in outcomes:
+        parts.append(f"<section id='{html.escape(o.name)}'><h2>{html.escape(o.name)}: {html.escape(o.title)}</h2>")
+        png = [f for f in o.files if f.suffix == ".png"]
+        pdf = [f for f in o.files if f.suffix == ".pdf"]
+        if o.ok and png:
+            img = f"<img src='{html.escape(png[0].name)}' alt='{html.escape(o.name)}'>"
+            parts.append(f"<a href='{html.escape(pdf[0].name)}'>{img}</a>" if pdf else img)
+        elif not o.ok:
+            parts.append(f"<p class='status'>Not rendered ({html.escape(o.status)}): {html.escape(o.message)}</p>")
+        parts.append(caption_html(o.caption))
+        mine = [r for r in rows if r["figure"] == o.name]
+        if mine:
+            parts.append("<table><tr><th>number</th><th>what</th><th>ours</th><th>paper</th><th>unit</th>"
+                         "<th>paper section</th><th>status</th></tr>")
+            for r in mine:
+                what = html.escape(r["what"]) + (f"<br><small>{html.escape(r['note'])}</small>" if r["note"] else "")
+                parts.append(f"<tr><td><code>{html.escape(r['id'])}</code></td><td>{what}</td>"
+                             f"<td>{format_value(r['ours'])}</td><td>{format_value(r['paper'], r['approx'])}</td>"
+                             f"<td>{html.escape(r['unit'])}</td><td>{html.escape(r['section'])}</td>"
+                             f"<td>{html.escape(r['status'])}</td></tr>")
+            parts.append("</table>")
+        parts.append(f"<p><small>{o.seconds:.1f} s this run</small></p></section>")
+    parts.append("</body></html>\n")
+    path = out_dir / "index.html"
+    path.write_text("\n".join(parts), encoding="utf-8")
+    return path
 
 
 def render_all(specs: Sequence[FigureSpec], out_dir: Path = OUT_DIR, cache_dir: Path = CACHE_DIR,
@@ -151,10 +279,10 @@ def render_all(specs: Sequence[FigureSpec], out_dir: Path = OUT_DIR, cache_dir: 
     --------
     >>> import tempfile
     >>> out, cache = Path(tempfile.mkdtemp()), Path(tempfile.mkdtemp())
-    >>> [o.ok for o in render_all(FIGURES, out, cache, progress=False)]
+    >>> [o.ok for o in render_all(FIGURES[:1], out, cache, progress=False)]
     [True]
     >>> sorted(p.name for p in out.iterdir())
-    ['fig1.pdf', 'fig1.png', 'numbers.json', 'numbers.md']
+    ['fig1.pdf', 'fig1.png', 'index.html', 'numbers.json', 'numbers.md']
     """
     out_dir = Path(out_dir)
     outcomes = []
@@ -176,8 +304,38 @@ def render_all(specs: Sequence[FigureSpec], out_dir: Path = OUT_DIR, cache_dir: 
     status = {o.name: o.status if o.ok else f"{o.status}: {o.message}" for o in outcomes}
     rows = build_report([n for o in outcomes for n in o.numbers], status=status)
     md, js = write_report(rows, out_dir, status)
-    log.info("numbers report -> %s, %s", md, js)
+    gallery = write_gallery(outcomes, rows, out_dir)
+    log.info("numbers report -> %s, %s; gallery -> %s", md, js, gallery)
     return outcomes
+
+
+def write_thumbnails(outcomes: Sequence[Outcome], dest: Path, width: int = 640) -> list[Path]:
+    """Small PNG copies (``<name>_thumb.png``, ``width`` pixels, 64 colours) of the rendered figures,
+    for the README.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from matplotlib.figure import Figure
+    >>> fig = Figure(figsize=(2, 1)); _ = fig.add_subplot().plot([0, 1])
+    >>> png = style.save(fig, Path(tempfile.mkdtemp()), "demo", ["png"])
+    >>> [p.name for p in write_thumbnails([Outcome("demo", "rendered", files=png)], Path(tempfile.mkdtemp()), 100)]
+    ['demo_thumb.png']
+    """
+    from PIL import Image
+
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    written = []
+    for o in outcomes:
+        for f in (f for f in o.files if f.suffix == ".png"):
+            with Image.open(f) as im:
+                im = im.convert("RGB")
+                im = im.resize((width, max(1, round(im.height * width / im.width))), Image.LANCZOS)
+                path = dest / f"{o.name}_thumb.png"
+                im.quantize(colors=64, method=Image.Quantize.MEDIANCUT).save(path, optimize=True)
+                written.append(path)
+    return written
 
 
 def _parser(registry: Sequence[FigureSpec]) -> argparse.ArgumentParser:
@@ -197,6 +355,8 @@ def _parser(registry: Sequence[FigureSpec]) -> argparse.ArgumentParser:
     p.add_argument("--fast", action="store_true", help="only the figures marked fast (as CI)")
     p.add_argument("--format", nargs="+", default=list(style.FORMATS), dest="formats",
                    metavar="FMT", help="file formats (default: png pdf)")
+    p.add_argument("--thumbnails", type=Path, metavar="DIR",
+                   help="also write small PNG thumbnails of the rendered figures into DIR (e.g. docs/figures)")
     p.add_argument("--list", action="store_true", help="list the registered figures and exit")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar, warnings only")
     return p
@@ -219,8 +379,11 @@ def main(argv: Sequence[str] | None = None, registry: Sequence[FigureSpec] = FIG
 
     Examples
     --------
-    >>> main(["--list"])
+    >>> main(["--list"])  # doctest: +ELLIPSIS
     fig1   fast  Adapter banks as thalamocortical loops
+    fig2   fast  Teacher-student framework, from real data
+    fig3   slow  Student execution of compound movements
+    ...
     0
     """
     parser = _parser(registry)
@@ -241,6 +404,8 @@ def main(argv: Sequence[str] | None = None, registry: Sequence[FigureSpec] = FIG
         return 2
     outcomes = render_all(specs, args.out, args.cache, args.refresh, args.formats,
                           progress=not args.quiet)
+    if args.thumbnails is not None:
+        log.info("thumbnails -> %s", ", ".join(str(p) for p in write_thumbnails(outcomes, args.thumbnails)))
     failed = [o for o in outcomes if not o.ok]
     log.info("%d of %d figures rendered into %s", len(outcomes) - len(failed), len(outcomes),
              args.out)

@@ -13,6 +13,7 @@ matplotlib.use("Agg")
 import matplotlib as mpl  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+import xarray as xr  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from figures import fig1_thalamocortical as fig1  # noqa: E402
@@ -244,3 +245,191 @@ def test_missing_input_names_file_and_command(tmp_path):
         require(tmp_path / "absent.nc", "python -m cabra_models rollout")
     assert info.value.path.name == "absent.nc"
     assert "python -m cabra_models rollout" in str(info.value)
+
+
+# ------------------------------------------------------------------ Figures 2, 3, 4
+
+from figures import fig2_framework as fig2  # noqa: E402
+from figures import fig3_behavior as fig3  # noqa: E402
+from figures import fig4_linear as fig4  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def tiny_nets():
+    from cabra_models.runtime import seeded
+    from cabra_models.student import Student, StudentConfig
+    from cabra_models.teacher import Teacher, TeacherConfig
+
+    with seeded(0):
+        return Student(StudentConfig(n_hidden=8)), Teacher(TeacherConfig(n_hidden=8))
+
+
+def _stand_in_history(n=3):
+    tasks = ["FullReach", "Figure8"]
+    ev = []
+    for i in range(n):
+        ranks = {"core_mean": 10.0 + i, "core_se": 0.5, "adapter_mean": 3.0 + 0.1 * i, "adapter_se": 0.2,
+                 "union_mean": 8.0 + 2 * i, "union_se": 0.3}
+        ev.append({"iteration": 100 * (i + 1), "tasks": {t: {"hand_l1": 0.1 / (i + 1) * (k + 1)}
+                                                        for k, t in enumerate(tasks)},
+                   "mean": float(np.mean([0.1 / (i + 1) * (k + 1) for k in range(2)])), "ranks": ranks})
+    return {"eval": ev, "train": []}
+
+
+@pytest.fixture(scope="module")
+def tiny_fig_data(tiny_nets):
+    student, teacher = tiny_nets
+    cfg4 = fig4.Fig4Config(check_directions=(0.0, 2.0), check_delays=(25,), variant_directions=(0.0, 2.0), n_boot=2)
+    return {"fig2": fig2.compute(student, teacher, fig2.SMALL),
+            "fig3": fig3.compute(student, teacher, fig3.SMALL),
+            "fig4": fig4.compute(_stand_in_history(), student, teacher, {"demo_seed": 0, "rank_time_stride": 10}, cfg4)}
+
+
+def test_fig2_draws_every_panel_from_stand_in_data(tiny_fig_data):
+    data = tiny_fig_data["fig2"]
+    fig = fig2.draw(data)
+    assert len(fig.axes) == 7
+    assert {t.get_text() for ax in fig.axes for t in ax.texts} >= {"A", "B", "C"}
+    ax_in, ax_arm, ax_task, ax_code, ax_b, ax_path, ax_act = fig.axes
+    assert len(ax_in.lines) == 4  # speed, go cue, target x, target y
+    np.testing.assert_allclose(ax_task.images[0].get_array(), data["task_probs"].values)
+    np.testing.assert_allclose(ax_code.images[0].get_array(), data["code_probs"].values.reshape(-1, 10))
+    # every posture is a two-link arm with the arm's own link lengths, ending at the recorded hand
+    from cabra_models.arm import ArmParams
+    p = ArmParams()
+    np.testing.assert_allclose(np.linalg.norm(data["posture_elbow"], axis=-1), p.l1)
+    np.testing.assert_allclose(np.linalg.norm(data["posture_hand"] - data["posture_elbow"], axis=-1), p.l2,
+                               atol=1e-6)
+    np.testing.assert_allclose(data["posture_hand"], data["teacher_arm_hand"].values[data["posture"].values])
+    nums = {n.id: n.value for n in fig2.numbers(data)}
+    assert nums["fig2_task_prob_min"] == pytest.approx(min(float(data["task_probs"].sel(task=t, task_class=t))
+                                                           for t in data["task"].values))
+
+
+def test_inverse_kinematics_inverts_the_fingertip():
+    from cabra_models.arm import fingertip
+    q = np.stack(np.meshgrid(np.linspace(0.1, 2.2, 7), np.linspace(0.05, 2.6, 6)), -1).reshape(-1, 2)
+    back = fig2.inverse_kinematics(fingertip(q))
+    np.testing.assert_allclose(back[:, 1], q[:, 1], atol=1e-9)  # the elbow, in its joint range
+    np.testing.assert_allclose(np.exp(1j * back[:, 0]), np.exp(1j * q[:, 0]), atol=1e-9)  # the shoulder, mod 2 pi
+
+
+def test_fig3_heatmaps_share_one_log_scale_and_star_the_natural_pair(tiny_fig_data):
+    data = tiny_fig_data["fig3"]
+    fig = fig3.draw(data)
+    tasks = list(data["task"].values)
+    heat = [ax for ax in fig.axes if ax.images]
+    assert len(heat) == len(tasks)
+    norms = {(im.norm.vmin, im.norm.vmax) for ax in heat for im in ax.images}
+    assert norms == {(float(data["forced"].min()), float(data["forced"].max()))}
+    assert all(type(ax.images[0].norm).__name__ == "LogNorm" for ax in heat)
+    for ax, task in zip(heat, tasks):
+        np.testing.assert_allclose(ax.images[0].get_array(), data["forced"].sel(task=task).values)
+        star = ax.collections[0].get_offsets()[0]
+        t = data.sel(task=task)
+        assert tuple(star) == (int(t["natural_ret"]) - 5, int(t["natural_ext"]))
+    paths = [ax for ax in fig.axes if not ax.images and ax.lines]
+    assert len(paths) == len(tasks)
+    ex = paths[0].lines[0].get_xydata()
+    np.testing.assert_allclose(ex, data["teacher_hand"].sel(task=tasks[0]).isel(shown=0).values)
+    assert paths[0].lines[1].get_linestyle() == "--"
+
+
+def test_fig3_natural_pair_and_sharing_cost_from_the_table(tiny_fig_data):
+    data = tiny_fig_data["fig3"]
+    nums = {n.id: n for n in fig3.numbers(data)}
+    assert nums["fig3_hand_l1_mean"].value == pytest.approx(float(data["hand_l1"].mean()))
+    assert nums["fig3_extension_codes_distinct"].value == len(set(data["natural_ext"].values.tolist()))
+    for task in data["task"].values:
+        t = data.sel(task=task)
+        assert float(t["natural_cell"]) == pytest.approx(float(t["forced"].sel(ext=int(t["natural_ext"]),
+                                                                               ret=int(t["natural_ret"]))))
+    # sharing two retraction codes can never beat each task's best retraction code
+    rows = np.stack([data["forced"].sel(task=t, ext=int(data["natural_ext"].sel(task=t))).values
+                     for t in data["task"].values])
+    assert data.attrs["share_hand_l1"] >= rows.min(1).mean() - 1e-12
+    # the batch KL of a uniform usage is 0, of two codes split 1:1 log(5/2)
+    assert fig3._batch_kl(np.full(5, 0.2)) == pytest.approx(0.0, abs=1e-12)
+    assert fig3._batch_kl(np.array([0.5, 0.5, 0, 0, 0])) == pytest.approx(np.log(2.5))
+
+
+def test_fig4_draws_the_history_and_the_rank_definitions(tiny_fig_data):
+    data = tiny_fig_data["fig4"]
+    hist = _stand_in_history()
+    fig = fig4.draw(data)
+    ax_a, ax_b, ax_c = fig.axes
+    np.testing.assert_allclose(ax_a.lines[-1].get_ydata(), [e["mean"] for e in hist["eval"]])
+    assert ax_a.get_yscale() == "log"
+    core = ax_b.lines[0]
+    np.testing.assert_allclose(core.get_xdata(), [100, 200, 300])
+    np.testing.assert_allclose(core.get_ydata(), [e["ranks"]["core_mean"] for e in hist["eval"]])
+    # the SE band is mean +- se
+    band = ax_b.collections[0].get_paths()[0].vertices[:, 1]
+    assert band.min() == pytest.approx(10.0 - 0.5) and band.max() == pytest.approx(12.0 + 0.5)
+    assert len(ax_c.patches) == 3 * len(fig4.RANK_VARIANTS)
+    nums = {n.id: n for n in fig4.numbers(data)}
+    assert nums["fig4_rank_core_history"].value == 12.0 and nums["fig4_rank_core_history"].paper_id == "effective_rank_core"
+    assert nums["fig4_rank_union_recomputed"].value == float(data["check_rank"].sel(kind="union"))
+
+
+def test_figure_and_numbers_read_one_prepare_result(monkeypatch, tmp_path, tiny_fig_data):
+    """make_all prepares once; draw and numbers get that same object, for each of Figures 2-4."""
+    for name, mod in (("fig2", fig2), ("fig3", fig3), ("fig4", fig4)):
+        seen = {"prepare": 0, "draw": [], "numbers": []}
+        data = tiny_fig_data[name]
+
+        def prepare(cache_dir=None, refresh=False, data=data, seen=seen):
+            seen["prepare"] += 1
+            return data
+
+        draw, nums = mod.draw, mod.numbers
+        monkeypatch.setattr(mod, "prepare", prepare)
+        monkeypatch.setattr(mod, "draw", lambda d, seen=seen, draw=draw: (seen["draw"].append(d), draw(d))[1])
+        monkeypatch.setattr(mod, "numbers", lambda d, seen=seen, nums=nums: (seen["numbers"].append(d), nums(d))[1])
+        spec = registry.select([name])[0]
+        o = make_all.render(spec, tmp_path, tmp_path / "cache", formats=("png",))
+        assert o.ok, o.message
+        assert seen["prepare"] == 1 and seen["draw"][0] is data and seen["numbers"][0] is data
+        assert o.numbers and all(n.figure == name for n in o.numbers)
+
+
+@pytest.mark.parametrize("mod", [fig2, fig3])
+def test_prepare_caches_and_the_cache_gives_the_same_data(mod, tmp_path):
+    first = mod.prepare(tmp_path, config=mod.SMALL)
+    files = list(tmp_path.glob(f"{mod.NAME}-*.nc"))
+    assert len(files) == 1
+    again = mod.prepare(tmp_path, config=mod.SMALL)
+    xr.testing.assert_identical(again, first)
+    assert [n.value for n in mod.numbers(again)] == [n.value for n in mod.numbers(first)]
+
+
+def test_fig4_prepare_reproduces_the_recorded_end_ranks(tmp_path):
+    """prepare() reads the shipped history and recomputes from the shipped weights (a few directions
+    here; make_all uses training's whole held-out set, where the recomputed ranks equal the history's)."""
+    data = fig4.prepare(tmp_path, config=fig4.SMALL)
+    assert int(data["iteration"][-1]) == 1800
+    assert 0 < float(data["check_rank"].sel(kind="adapter")) < float(data["check_rank"].sel(kind="core"))
+    assert (data["variant_rank"] >= 1).all() and (data["variant_rank"] <= 256).all()
+    assert data.attrs["student_hash"] == __import__("cabra_models.checkpoint", fromlist=["x"]).weights_hash(
+        __import__("cabra_models.shipped", fromlist=["x"]).load_student())
+
+
+def test_gallery_has_each_figure_caption_and_numbers(monkeypatch, tmp_path, cache_dir):
+    def prepare(cache_dir=None, refresh=False):
+        require(tmp_path / "absent.nc", "python -m make-it")
+
+    fake = _fake_module(monkeypatch, "fake_figures.figM", prepare)
+    out = tmp_path / "out"
+    make_all.main(["--out", str(out), "--cache", str(cache_dir), "--quiet", "--format", "png",
+                   "--thumbnails", str(tmp_path / "thumbs")], registry=[registry.select(["fig1"])[0], fake])
+    thumbs = sorted((tmp_path / "thumbs").iterdir())
+    assert [p.name for p in thumbs] == ["fig1_thumb.png"] and thumbs[0].stat().st_size <= 60_000
+    assert matplotlib.image.imread(thumbs[0]).shape[1] == 640
+    page = (out / "index.html").read_text()
+    assert "<img src='fig1.png'" in page and "<h4>Panels</h4>" in page
+    assert "fig1_placement_error_motif1" in page and "python -m make-it" in page
+    assert page.index("id='fig1'") < page.index("id='figM'")
+    html = make_all.caption_html("Lead line.\n\nPanels\n------\nA\n    Shows ``x``.\n\n- a\n  b\n- c\n\n"
+                                 "Examples\n--------\n>>> 1\n")
+    assert html == ('<p class="lead">Lead line.</p>\n<h4>Panels</h4>\n<p><b>A</b> Shows <code>x</code>.</p>\n'
+                    "<ul><li>a b</li><li>c</li></ul>")
