@@ -27,7 +27,7 @@ from typing import Iterator
 
 import torch
 
-__all__ = ["seeded", "torch_settings"]
+__all__ = ["rng_preserved", "seeded", "torch_settings"]
 
 
 def _denormals_flushed() -> bool:
@@ -60,4 +60,12 @@ def seeded(seed: int) -> Iterator[None]:
     initialisation, which draws from it), and restore the caller's generator state afterwards."""
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
+        yield
+
+
+@contextmanager
+def rng_preserved() -> Iterator[None]:
+    """Run the block (e.g. building a module whose weights are then loaded) without moving the
+    caller's global torch generator: its state is restored afterwards."""
+    with torch.random.fork_rng(devices=[]):
         yield

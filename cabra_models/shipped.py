@@ -13,6 +13,7 @@ from pathlib import Path
 
 from cabra_models.checkpoint import load_checkpoint, load_shipped, load_weights, ship_model
 from cabra_models.model_card import write_model_card
+from cabra_models.runtime import rng_preserved
 from cabra_models.teacher import Teacher, TeacherConfig
 
 __all__ = ["ABLATIONS_DIR", "DATA_DIR", "STUDENT_DIR", "TEACHER_DIR", "ablation_names", "load_ablation",
@@ -67,7 +68,9 @@ def load_teacher(folder: str | Path = TEACHER_DIR) -> Teacher:
     256
     """
     info, weights, _ = load_shipped(folder, kind="teacher")
-    return load_weights(Teacher(TeacherConfig(**info["config"])), weights, folder)
+    with rng_preserved():  # the initialisation is overwritten: it must not move the caller's generator
+        teacher = Teacher(TeacherConfig(**info["config"]))
+    return load_weights(teacher, weights, folder)
 
 
 def ship_student(checkpoint: str | Path, dest: str | Path = STUDENT_DIR, *, snapshots: bool = True,
@@ -147,7 +150,9 @@ def load_student(folder: str | Path = STUDENT_DIR):
     from cabra_models.student import Student, StudentConfig
 
     info, weights, _ = load_shipped(folder, kind="student")
-    student = load_weights(Student(StudentConfig(**info["config"])), weights, folder)
+    with rng_preserved():  # the initialisation is overwritten: it must not move the caller's generator
+        student = Student(StudentConfig(**info["config"]))
+    student = load_weights(student, weights, folder)
     student.eval()
     return student
 
@@ -183,7 +188,9 @@ def load_student_snapshot(iteration: int, folder: str | Path = STUDENT_DIR):
         raise CheckpointError(f"{path}: checksum does not match snapshots.json (corrupted or replaced)")
     info, _, _ = load_shipped(folder, kind="student")
     weights = {k: v.to(torch.float32) if v.is_floating_point() else v for k, v in load_file(str(path)).items()}
-    student = load_weights(Student(StudentConfig(**info["config"])), weights, path)
+    with rng_preserved():
+        student = Student(StudentConfig(**info["config"]))
+    student = load_weights(student, weights, path)
     student.eval()
     return student
 

@@ -23,8 +23,9 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 PRELUDE = textwrap.dedent('''
     import ctypes, hashlib, json, logging, os, random, warnings
     import llvmlite.binding, numba, numpy as np, scipy.fft, scipy.linalg, scipy.optimize
-    import scipy.sparse, scipy.special, threadpoolctl, torch, tqdm.auto, xarray
+    import scipy.ndimage, scipy.sparse, scipy.special, threadpoolctl, torch, torch.jit._trace, tqdm.auto, xarray
     import matplotlib as mpl, matplotlib.figure
+    xarray.decode_cf(xarray.Dataset())  # xarray adds a warnings filter on its first decode of a file
 
     def snapshot():
         root = logging.getLogger()

@@ -28,7 +28,7 @@ import torch
 from cabra_models.checkpoint import CheckpointError, atomic_write_bytes, load_checkpoint, load_weights
 from cabra_models.evaluate import adapter_ranks, evaluate_student
 from cabra_models.rollout import Demonstrations, batch_from_demonstrations, group_by_delay, record_demonstrations
-from cabra_models.runtime import seeded
+from cabra_models.runtime import rng_preserved, seeded
 from cabra_models.student import Student, StudentBatch, StudentConfig
 from cabra_models.tasks import DELAYS, FULL_TASKS, direction_grid
 from cabra_models.training.loop import JobBase, TrainConfig, Trainer, iteration_seed, resumed_configs
@@ -155,7 +155,8 @@ class StudentJob(JobBase):
         return student
 
     def restore(self, payload: dict) -> Student:
-        student = Student(self.model_config)
+        with rng_preserved():
+            student = Student(self.model_config)
         student.load_state_dict(payload["model"])
         return student
 
@@ -244,6 +245,8 @@ def load_student_checkpoint(path: str | Path) -> Student:
     >>> student = load_student_checkpoint("runs/student/best.pt")     # doctest: +SKIP
     """
     payload = load_checkpoint(path, kind=KIND)
-    student = load_weights(Student(StudentConfig(**payload["config"])), payload["model"], path)
+    with rng_preserved():  # the initialisation is overwritten: it must not move the caller's generator
+        student = Student(StudentConfig(**payload["config"]))
+    student = load_weights(student, payload["model"], path)
     student.eval()
     return student

@@ -26,7 +26,7 @@ import torch
 
 from cabra_models.checkpoint import load_checkpoint, load_weights
 from cabra_models.evaluate import evaluate_teacher, summarise_teacher
-from cabra_models.runtime import seeded
+from cabra_models.runtime import rng_preserved, seeded
 from cabra_models.tasks import TASK_NAMES, sample_training_batch, task_probabilities
 from cabra_models.teacher import Teacher, TeacherConfig
 from cabra_models.training.loop import JobBase, TrainConfig, Trainer, iteration_seed, resumed_configs
@@ -123,7 +123,8 @@ class TeacherJob(JobBase):
             return Teacher(self.model_config)
 
     def restore(self, payload: dict) -> Teacher:
-        teacher = Teacher(self.model_config)
+        with rng_preserved():
+            teacher = Teacher(self.model_config)
         teacher.load_state_dict(payload["model"])
         return teacher
 
@@ -175,4 +176,6 @@ def train_teacher(out_dir: str | Path, model_config: TeacherConfig | None = None
 def load_teacher_checkpoint(path: str | Path) -> Teacher:
     """Rebuild a teacher from a training checkpoint (``checkpoint.pt`` or ``best.pt``)."""
     payload = load_checkpoint(path, kind=KIND)
-    return load_weights(Teacher(TeacherConfig(**payload["config"])), payload["model"], path)
+    with rng_preserved():  # the initialisation is overwritten: it must not move the caller's generator
+        teacher = Teacher(TeacherConfig(**payload["config"]))
+    return load_weights(teacher, payload["model"], path)
