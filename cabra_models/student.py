@@ -337,12 +337,63 @@ class Student(nn.Module):
         The same rollout as :meth:`decode`, written step by step with torch operations only; soft
         codes use it, and the tests hold the fused path to it (to 1e-9 in float64).
         """
+        self._check_codes(cues, z, sigma)
+        return self._decode_plain(cues, self.mixing_weights(z, sigma), record_core)
+
+    def decode_weights(self, cues: torch.Tensor, w: torch.Tensor, *, record_core: bool = False,
+                       fused: bool = True) -> DecoderRollout:
+        """Closed-loop rollout under per-step adapter weights ``w`` (B, L, K) over all K codes.
+
+        ``D_t = sum_k w[:, t, k] Delta_k(h_t)``, with no phase mask and no segments: the transfer
+        policy of :mod:`cabra_models.transfer` (soft weights, or one-hot ones for its hard
+        variant). The decoder reads ``cues`` (B, L, 4) and its arm's feedback, as in :meth:`decode`.
+
+        ``fused`` runs :func:`~cabra_models._kernels.student_decoder.fused_decoder` with every code
+        as a slot (slot k holds code k in every row, segment weight 1): its forward adds
+        ``w[:, t, k] Delta_k(h_t)`` for each slot and its reverse loop forms ``dL/dw[:, t, k]`` of
+        every selected slot, i.e. of all codes, exactly. Each slot may take only its own code
+        (``valid`` = the identity), so the kernel's after-the-loop pass over a slot's *other*
+        valid codes, which would recompute those same terms K times over, is skipped.
+        ``fused=False`` is the plain-autograd rollout (:meth:`decode_reference`'s loop) it is
+        tested against.
+
+        Example
+        -------
+        >>> student = Student(StudentConfig(n_hidden=16, n_codes=4))
+        >>> w = torch.full((2, 30, 4), 0.25, requires_grad=True)
+        >>> out = student.decode_weights(torch.zeros(2, 30, 4), w)
+        >>> out.hand.shape, out.hidden.shape
+        (torch.Size([2, 31, 2]), torch.Size([2, 30, 16]))
+        """
+        cfg = self.config
+        if not cfg.use_adapters:
+            raise ValueError("decode_weights weights the adapters; this student has none (use_adapters=False)")
+        if cues.ndim != 3:
+            raise ValueError(f"cues: expected (batch, time, {N_CUES}), got {tuple(cues.shape)}")
+        B, L = cues.shape[:2]
+        K = cfg.n_codes
+        if w.shape != (B, L, K):
+            raise ValueError(f"w: expected shape {(B, L, K)} (batch, time, codes), got {tuple(w.shape)}")
+        if not fused:
+            return self._decode_plain(cues, w, record_core)
+        terms = self.decoder_terms(cues)
+        arm = self.arm
+        codes = torch.arange(K).expand(B, K).contiguous()  # (B, K): slot k holds code k
+        seg = w.new_ones(B, L, K).detach()
+        valid = torch.eye(K, dtype=torch.bool)  # (K, K): slot k may take code k only
+        state0 = arm.reset(batch_size=B, dtype=terms.W_hh_T.dtype)
+        S, hidden, exc, core = fused_decoder(
+            terms.pre, terms.W_fb, terms.A_T, terms.gate_bias, terms.W_hh_T, self.readout.weight,
+            self.readout.bias, w.to(terms.W_hh_T.dtype), self.adapter_in, self.adapter_out, codes, seg, valid,
+            state0, arm.packed_params, accumulate=cfg.residual_form == "accumulate", record_core=record_core)
+        return DecoderRollout.from_states(state0, S, exc, hidden, core if record_core else None)
+
+    def _decode_plain(self, cues: torch.Tensor, w: torch.Tensor, record_core: bool) -> DecoderRollout:
+        """The plain-autograd decoder loop under per-step adapter weights ``w`` (B, L, K)."""
         cfg, arm = self.config, self.arm
         H, K = cfg.n_hidden, cfg.n_codes
         terms = self.decoder_terms(cues)
-        self._check_codes(cues, z, sigma)
         B, L, _ = cues.shape
-        w = self.mixing_weights(z, sigma)  # (B, L, K)
         W_in_all = self.adapter_in.permute(2, 0, 1).reshape(H, K * H)  # (H, K H): block k = W_in_k^T
         W_out_all = self.adapter_out.transpose(1, 2).reshape(K * H, H)  # (K H, H): block k = W_out_k^T
         accumulate = cfg.residual_form == "accumulate"
