@@ -1,4 +1,4 @@
-"""Command line: ``python -m cabra_models {train-teacher,eval-teacher,ship-teacher,train-student,eval-student,ship-student} ...``.
+"""Command line: ``python -m cabra_models {train-teacher,eval-teacher,ship-teacher,train-student,eval-student,ship-student,transfer} ...``.
 
 Examples
 --------
@@ -16,6 +16,11 @@ Train and evaluate the student (demonstrations recorded once from the teacher, i
     python -m cabra_models train-student --out runs/student --teacher runs/teacher/best.pt
     python -m cabra_models eval-student --checkpoint runs/student/best.pt --forced
 
+Compositional transfer of the shipped teacher and student (Figures 6, S1, S4; writes
+``data/transfer/transfer.nc`` and prints teacher vs student)::
+
+    python -m cabra_models transfer
+
 Every field of a training config is a flag (``--lr``, ``--eval-every``); the student's model
 config takes the prefix ``--model-`` (``--model-diayn 0``). A flag that a command does not have
 is refused, and so is a model flag given with ``--resume`` (a resumed run keeps its model).
@@ -24,7 +29,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import logging
+import math
 import sys
 import types
 import typing
@@ -99,6 +106,7 @@ def _parser() -> argparse.ArgumentParser:
     from cabra_models.student import StudentConfig
     from cabra_models.training.student import StudentTrainConfig
     from cabra_models.training.teacher import TeacherTrainConfig
+    from cabra_models.transfer import TransferConfig
 
     parser = argparse.ArgumentParser(prog="python -m cabra_models", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -140,6 +148,36 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("ship-student", help="export a student training checkpoint to data/student")
     p.add_argument("checkpoint", type=Path)
     p.add_argument("--dest", type=Path, default=DATA_DIR / "student")
+    p.add_argument("--half", action="store_true",
+                   help="float16 weights, unless that moves a task's held-out hand L1 by more than 1e-4 m")
+
+    p = sub.add_parser("sweep", help="train recipes x seeds as independent jobs on dask.distributed")
+    p.add_argument("--recipes", nargs="+", required=True,
+                   help="'shipped' (the shipped student's recipe) and/or ablation names (cabra_models.recipes)")
+    p.add_argument("--seeds", nargs="+", type=int, default=[0])
+    p.add_argument("--root", type=Path, required=True, help="sweep folder (one subfolder per job)")
+    p.add_argument("--engine", choices=("local", "none"), default="local",
+                   help="local: a LocalCluster of single-threaded workers; none: one job after another here")
+    p.add_argument("--workers", type=int, default=2)
+
+    sub.add_parser("ablations", help="the held-out table of the shipped student and the shipped ablations")
+
+    p = sub.add_parser("transfer", help="compositional transfer of the frozen teacher and student to the "
+                                        "two-petal and butterfly targets (Figures 6, S1, S4)")
+    p.add_argument("--out", type=Path, default=DATA_DIR / "transfer" / "transfer.nc",
+                   help="netCDF file of the results (default: the shipped data/transfer/transfer.nc)")
+    p.add_argument("--teacher", type=Path, default=None, help="a teacher training checkpoint (default: shipped)")
+    p.add_argument("--student", type=Path, default=None, help="a student training checkpoint (default: shipped)")
+    p.add_argument("--networks", nargs="+", choices=("teacher", "student"), default=["teacher", "student"])
+    p.add_argument("--targets", nargs="+", choices=("two_petal", "butterfly"), default=["two_petal", "butterfly"])
+    p.add_argument("--variants", nargs="+", choices=("soft", "hard"), default=["soft", "hard"])
+    p.add_argument("--seeds", type=int, default=5, help="initialisation seeds 0 .. n-1 (default 5)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.add_argument("--print-only", action="store_true", help="run nothing: print the table of the results in --out")
+    p.add_argument("--append", action="store_true",
+                   help="merge into the results already in --out (same settings and networks; these runs replace "
+                        "any of the same network, target and variant), to build the set in parts")
+    add_config_flags(p, TransferConfig)
     return parser
 
 
@@ -262,6 +300,79 @@ def _print_differences(ours: dict[str, float], shipped: dict[str, float]) -> Non
     print(f"{'largest |diff|':<16} {max(abs(d) for d in diffs.values()):>20.2e}")
 
 
+def _transfer(parser, args, argv: list[str]) -> int:
+    import time
+
+    from cabra_models.runtime import torch_settings
+    from cabra_models.shipped import load_student
+    from cabra_models.training.student import load_student_checkpoint
+    from cabra_models.transfer import TransferConfig, run_transfer, save_transfer
+
+    if args.print_only:
+        from cabra_models.transfer import load_transfer
+
+        _print_transfer(load_transfer(args.out))
+        return 0
+    config = _build(parser, TransferConfig, config_values(TransferConfig, args))
+    if args.seeds < 1:
+        parser.error(f"--seeds must be at least 1, got {args.seeds}")
+    networks = {}
+    if "teacher" in args.networks:
+        networks["teacher"] = _teacher_from(args.teacher)
+    if "student" in args.networks:
+        networks["student"] = load_student_checkpoint(args.student) if args.student else load_student()
+    code_pairs = None
+    if config.init == "composed" and "student" in networks:
+        if args.student is not None:
+            parser.error("--init composed takes the shipped student's natural code pairs; drop --student")
+        from cabra_models.shipped import STUDENT_DIR, shipped_info
+
+        code_pairs = {t: v["code_pair"] for t, v in shipped_info(STUDENT_DIR)["evaluation"]["tasks"].items()}
+    start = time.perf_counter()
+    with torch_settings(threads=args.threads):
+        ds = run_transfer(networks, targets=args.targets, variants=args.variants, seeds=range(args.seeds),
+                          config=config, progress=not args.quiet, code_pairs=code_pairs)
+    ds.attrs["wall_seconds"] = round(time.perf_counter() - start, 1)
+    ds.attrs["command"] = "python -m cabra_models " + " ".join(argv)
+    if args.append and args.out.exists():
+        from cabra_models.transfer import load_transfer, merge_transfer
+
+        try:
+            ds = merge_transfer(load_transfer(args.out), ds)
+        except ValueError as err:
+            parser.error(f"--append: {err}")
+    print(save_transfer(ds, args.out))
+    _print_transfer(ds)
+    return 0
+
+
+def _print_transfer(ds) -> None:
+    from cabra_models.transfer import summarise
+
+    table = summarise(ds)
+    nets = ds.network.values.tolist()
+    print(f"\nhand L1 (m), mean +- std over {ds.sizes['seed']} seeds (final, last50, best: whole trial; "
+          f"movement: the final policy over the movement only)")
+    head = f"{'target':<10} {'variant':<8} {'metric':<8}" + "".join(f" {n:>17}" for n in nets)
+    print(head + (f" {'teacher/student':>16}" if len(nets) == 2 else ""))
+    for (target, variant), entry in table.items():
+        for metric in (("final", "movement") if variant == "soft" else ("final", "last50", "best", "movement")):
+            row = entry[metric]
+            line = f"{target:<10} {variant:<8} {metric:<8}" + "".join(
+                f" {row[n][0]:>8.4f} +- {row[n][1]:.4f}" if n in row else f" {'-':>17}" for n in nets)
+            print(line + (f" {row['ratio']:>16.2f}" if "ratio" in row else ""))
+    sec = ds["seconds_per_step"]
+    print(f"\nseconds per optimisation step ({ds.sizes['seed']} seeds as one batch):")
+    for n in nets:
+        per = {f"{t}/{v}": float(sec.sel(network=n, target=t, variant=v)) for t in ds.target.values.tolist()
+               for v in ds.variant.values.tolist()}
+        print(f"  {n}: " + ", ".join(f"{k} {x:.3f}" for k, x in per.items() if not math.isnan(x)))
+    parts = json.loads(ds.attrs["parts"]) if "parts" in ds.attrs else [ds.attrs]
+    for part in parts:
+        if "wall_seconds" in part:
+            print(f"wall time {part['wall_seconds']:.0f} s: {part.get('command', '')}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
@@ -286,9 +397,49 @@ def main(argv: list[str] | None = None) -> int:
 
         print(ship_teacher(args.checkpoint, args.dest))
         return 0
+    if args.command == "transfer":
+        return _transfer(parser, args, list(sys.argv[1:] if argv is None else argv))
     if args.command == "ship-student":
         from cabra_models.shipped import ship_student
 
-        print(ship_student(args.checkpoint, args.dest))
+        print(ship_student(args.checkpoint, args.dest, half=args.half))
+        return 0
+    if args.command == "sweep":
+        return _sweep(parser, args)
+    if args.command == "ablations":
+        _print_ablations()
         return 0
     return 2
+
+
+def _sweep(parser, args) -> int:
+    from cabra_models import recipes, sweep
+
+    try:
+        jobs = recipes.jobs(args.recipes, seeds=args.seeds)
+    except KeyError as err:
+        parser.error(str(err.args[0]))
+    report = sweep.run_sweep(jobs, args.root, engine=None if args.engine == "none" else "local",
+                             n_workers=args.workers, progress=not args.quiet)
+    print(report.summary())
+    if report.finished:
+        print(sweep.gather(args.root).to_dataframe().drop(columns="config_json").round(4).to_string())
+    return 1 if report.failed else 0
+
+
+def _print_ablations() -> None:
+    """Held-out hand L1 per task of the shipped student and every shipped ablation (from config.json)."""
+    from cabra_models.recipes import ABLATIONS
+    from cabra_models.shipped import ABLATIONS_DIR, STUDENT_DIR, ablation_names, shipped_info
+    from cabra_models.tasks import FULL_TASKS
+
+    rows = {"shipped (no DIAYN)": shipped_info(STUDENT_DIR)}
+    rows.update({name: shipped_info(ABLATIONS_DIR / name) for name in ablation_names()})
+    print(f"{'student':<20} " + " ".join(f"{t:>14}" for t in FULL_TASKS) + f" {'mean':>8} {'worst':>8}")
+    for name, info in rows.items():
+        ev = info["evaluation"]
+        print(f"{name:<20} " + " ".join(f"{ev['tasks'][t]['hand_l1']:>14.4f}" for t in FULL_TASKS)
+              + f" {ev['mean']:>8.4f} {ev['worst']:>8.4f}")
+    missing = sorted(set(ABLATIONS) - set(ablation_names()))
+    if missing:
+        print(f"not shipped yet: {', '.join(missing)} (python -m cabra_models sweep --recipes {' '.join(missing)} ...)")

@@ -38,7 +38,7 @@ stop the others.
 Examples
 --------
 >>> [spec.name for spec in FIGURES]
-['fig1']
+['fig1', 'fig2', 'fig3', 'fig4', 'fig5', 'fig6', 'figS1', 'figS4']
 >>> select(["fig1"])[0].title
 'Adapter banks as thalamocortical loops'
 
@@ -101,8 +101,13 @@ class FigureSpec:
 
 FIGURES: tuple[FigureSpec, ...] = (
     FigureSpec("fig1", "figures.fig1_thalamocortical", "Adapter banks as thalamocortical loops"),
-    # Fig 2 of the paper is a schematic of the architecture only and is not rendered here.
-    # Next: fig3 behavior, fig4 linear, fig5 dsa-subspaces, fig6 transfer, figS1..figS4.
+    FigureSpec("fig2", "figures.fig2_framework", "Teacher-student framework, from real data"),
+    FigureSpec("fig3", "figures.fig3_behavior", "Student execution of compound movements", fast=False),
+    FigureSpec("fig4", "figures.fig4_linear", "Emergent low-rank structure", fast=False),
+    FigureSpec("fig5", "figures.fig5_dsa_subspaces", "Teacher vs student dynamics and geometry", fast=False),
+    FigureSpec("fig6", "figures.fig6_transfer", "Out-of-distribution two-petal transfer"),
+    FigureSpec("figS1", "figures.figS1_butterfly", "Butterfly transfer"),
+    FigureSpec("figS4", "figures.figS4_hard_transfer", "Hard (straight-through) two-petal transfer"),
 )
 
 

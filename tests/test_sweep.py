@@ -66,3 +66,14 @@ def test_jobs_are_checked_where_they_enter():
         Job("x", DEMO, {"bad": object()})
     with pytest.raises(ValueError, match="repeated"):
         run_sweep([Job("x", DEMO, {"scale": 1}), Job("x", DEMO, {"scale": 1})], "unused", engine=None)
+
+
+def test_cli_sweep_refuses_unknown_recipes_and_prints_the_ablation_table(tmp_path, capsys):
+    from cabra_models.cli import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["-q", "sweep", "--recipes", "no-such-recipe", "--root", str(tmp_path)])
+    assert exit_.value.code == 2 and "unknown recipe" in capsys.readouterr().err
+    assert main(["-q", "ablations"]) == 0
+    out = capsys.readouterr().out
+    assert "shipped (no DIAYN)" in out and "0.0035" in out
