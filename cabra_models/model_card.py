@@ -109,8 +109,10 @@ def model_card(folder: str | Path) -> str:
     lines = [f"# Model card: {kind} (`{name}`)", "", "## What it is", "", _WHAT[kind], ""]
     size = ", ".join(f"{k} {v}" for k, v in model.items() if k in ("n_hidden", "n_codes", "use_adapters",
                                                                    "residual_form", "phase_split"))
-    lines += [f"Architecture: {size}. Loaded with `cabra_models.shipped.load_{kind}("
-              f"{'' if name == f'data/{kind}' else repr(name)})`, which verifies the checksums below.", ""]
+    loader = (f"load_ablation({folder.name!r})" if folder.parent.name == "ablations"
+              else f"load_{kind}({'' if name == f'data/{kind}' else repr(name)})")
+    lines += [f"Architecture: {size}. Loaded with `cabra_models.shipped.{loader}`, which verifies the "
+              "checksums below.", ""]
     lines += ["## Intended use", "", _USE, ""]
     lines += ["## Recipe", "", f"Trained for {info.get('iteration', '?')} iterations. The schedule stored with the "
               "weights (its last phase, for a run trained in phases) as a command:", "", "```bash",

@@ -40,7 +40,7 @@ def test_float16_ship_records_both_evaluations_and_loads_as_float32(run, tmp_pat
         load_ablation("other", tmp_path / "ablations")
 
 
-@pytest.mark.parametrize("folder", ["teacher", "student"])
+@pytest.mark.parametrize("folder", ["teacher", "student", "ablations/diayn"])
 def test_shipped_model_cards_are_what_the_folders_generate(folder):
     """The cards are written from the folders' own files; one that drifted would differ here."""
     from cabra_models.model_card import model_card
