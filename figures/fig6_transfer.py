@@ -354,7 +354,7 @@ def draw(data: TransferFigureData) -> Figure:
     """
     with style.figure_style():
         fig = Figure(figsize=(style.DOUBLE_COLUMN, 3.2))
-        gs = fig.add_gridspec(2, 4, width_ratios=[0.9, 1.2, 0.8, 1.8], wspace=0.5, hspace=0.55,
+        gs = fig.add_gridspec(2, 4, width_ratios=[0.9, 1.2, 0.8, 1.8], wspace=0.7, hspace=0.55,
                               left=0.02, right=0.93, bottom=0.13, top=0.88)
         ax_a = fig.add_subplot(gs[:, 0])
         ax_b = fig.add_subplot(gs[:, 1])
@@ -375,7 +375,7 @@ def draw(data: TransferFigureData) -> Figure:
             fig.colorbar(im, cax=cax, label="weight")
         for ax, letter in zip((ax_a, ax_b, axes_c[0], axes_d[0]), "ABCD"):
             style.panel_label(ax, letter, x={"A": 0.0, "B": -0.3, "C": -0.25, "D": -0.15}[letter],
-                              y={"A": 0.75, "B": 1.06, "C": 1.12, "D": 1.12}[letter])
+                              y={"A": 1.06, "B": 1.06, "C": 1.12, "D": 1.12}[letter])
     return fig
 
 
