@@ -51,7 +51,7 @@ from matplotlib.figure import Figure
 
 from figures import style
 from figures.numbers import Number
-from figures.paths import CACHE_DIR, DATA_DIR, cache_file, require
+from figures.paths import CACHE_DIR, cached_dataset, shipped_manifests
 
 __all__ = [
     "SMALL",
@@ -187,17 +187,9 @@ def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False, config: F
     """
     from cabra_models.shipped import STUDENT_DIR, TEACHER_DIR, load_student, load_teacher
 
-    manifests = [require(DATA_DIR / sub / "manifest.json", INPUT_COMMAND) for sub in ("student", "teacher")]
-    key = {**asdict(config), "version": CACHE_VERSION, "inputs": [m.read_text() for m in manifests]}
-    path = cache_file(NAME, key, cache_dir, suffix=".nc")
-    if use_cache and not refresh and path.exists():
-        log.debug("fig2: cache %s", path)
-        return xr.load_dataset(path, engine="h5netcdf")
-    data = compute(load_student(STUDENT_DIR), load_teacher(TEACHER_DIR), config)
-    if use_cache:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        data.to_netcdf(path, engine="h5netcdf")
-    return data
+    key = {**asdict(config), "version": CACHE_VERSION, "inputs": shipped_manifests(INPUT_COMMAND)}
+    return cached_dataset(NAME, key, lambda: compute(load_student(STUDENT_DIR), load_teacher(TEACHER_DIR), config), cache_dir,
+                          refresh=refresh, use_cache=use_cache)
 
 
 # ---------------------------------------------------------------- panels

@@ -58,7 +58,7 @@ from matplotlib.figure import Figure
 
 from figures import style
 from figures.numbers import Number, load_paper_numbers
-from figures.paths import CACHE_DIR, DATA_DIR, cache_file, require
+from figures.paths import CACHE_DIR, DATA_DIR, cached_dataset, require, shipped_manifests
 
 __all__ = [
     "RANK_VARIANTS",
@@ -233,22 +233,16 @@ def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False, config: F
     from cabra_models.shipped import (STUDENT_DIR, TEACHER_DIR, load_student, load_student_snapshot, load_teacher,
                                       shipped_info, student_snapshots)
 
-    manifests = [require(DATA_DIR / sub / "manifest.json", INPUT_COMMAND) for sub in ("student", "teacher")]
     hist_path = require(DATA_DIR / "student" / "history.json", INPUT_COMMAND)
     key = {**asdict(config), "version": CACHE_VERSION, "variants": [list(v[:2]) + [v[2]] for v in RANK_VARIANTS],
-           "inputs": [m.read_text() for m in manifests]}
-    path = cache_file(NAME, key, cache_dir, suffix=".nc")
-    if use_cache and not refresh and path.exists():
-        log.debug("fig4: cache %s", path)
-        return xr.load_dataset(path, engine="h5netcdf")
-    history = json.loads(hist_path.read_text())
-    snapshots = {it: load_student_snapshot(it, STUDENT_DIR) for it in student_snapshots(STUDENT_DIR)}
-    data = compute(history, load_student(STUDENT_DIR), load_teacher(TEACHER_DIR),
-                   shipped_info(STUDENT_DIR)["train_config"], config, snapshots=snapshots)
-    if use_cache:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        data.to_netcdf(path, engine="h5netcdf")
-    return data
+           "inputs": shipped_manifests(INPUT_COMMAND)}
+
+    def build() -> xr.Dataset:
+        snapshots = {it: load_student_snapshot(it, STUDENT_DIR) for it in student_snapshots(STUDENT_DIR)}
+        return compute(json.loads(hist_path.read_text()), load_student(STUDENT_DIR), load_teacher(TEACHER_DIR),
+                       shipped_info(STUDENT_DIR)["train_config"], config, snapshots=snapshots)
+
+    return cached_dataset(NAME, key, build, cache_dir, refresh=refresh, use_cache=use_cache)
 
 
 # ---------------------------------------------------------------- panels

@@ -28,6 +28,8 @@ __all__ = [
     "PAPER_NUMBERS",
     "REPO_ROOT",
     "cache_file",
+    "cached_dataset",
+    "shipped_manifests",
     "require",
 ]
 
@@ -117,3 +119,34 @@ def cache_file(name: str, config: dict[str, Any], cache_dir: Path | None = None,
     """
     key = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:12]
     return Path(cache_dir or CACHE_DIR) / f"{name}-{key}{suffix}"
+
+
+def shipped_manifests(command: str, folders=("student", "teacher")) -> list[str]:
+    """The ``manifest.json`` texts of shipped models (their checksums), for a cache key; a missing
+    one raises :class:`MissingInput` naming ``command``."""
+    return [require(DATA_DIR / sub / "manifest.json", command).read_text() for sub in folders]
+
+
+def cached_dataset(name: str, key: dict[str, Any], compute, cache_dir: Path | None = None, *,
+                   refresh: bool = False, use_cache: bool = True):
+    """The xarray Dataset ``compute()`` returns, cached as netCDF in a file keyed by ``key``.
+
+    Examples
+    --------
+    >>> import tempfile, xarray as xr
+    >>> d = Path(tempfile.mkdtemp())
+    >>> a = cached_dataset("demo", {"n": 1}, lambda: xr.Dataset({"x": ("i", [1.0])}), d)
+    >>> b = cached_dataset("demo", {"n": 1}, lambda: 1 / 0, d)  # read back, not recomputed
+    >>> a.identical(b)
+    True
+    """
+    import xarray as xr
+
+    path = cache_file(name, key, cache_dir, suffix=".nc")
+    if use_cache and not refresh and path.exists():
+        return xr.load_dataset(path, engine="h5netcdf")
+    data = compute()
+    if use_cache:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        data.to_netcdf(path, engine="h5netcdf")
+    return data
