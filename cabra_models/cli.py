@@ -150,6 +150,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--dest", type=Path, default=DATA_DIR / "student")
     p.add_argument("--half", action="store_true",
                    help="float16 weights, unless that moves a task's held-out hand L1 by more than 1e-4 m")
+    p.add_argument("--no-snapshots", action="store_true",
+                   help="leave the run's weight snapshots out (extra seeds and ablations: their Figure 4 "
+                        "quantities are in the history)")
 
     p = sub.add_parser("sweep", help="train recipes x seeds as independent jobs on dask.distributed")
     p.add_argument("--recipes", nargs="+", required=True,
@@ -167,7 +170,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=DATA_DIR / "transfer" / "transfer.nc",
                    help="netCDF file of the results (default: the shipped data/transfer/transfer.nc)")
     p.add_argument("--teacher", type=Path, default=None, help="a teacher training checkpoint (default: shipped)")
-    p.add_argument("--student", type=Path, default=None, help="a student training checkpoint (default: shipped)")
+    p.add_argument("--student", type=Path, default=None,
+                   help="a student training checkpoint or a shipped student's folder (default: the shipped student)")
+    p.add_argument("--student-name", default="student",
+                   help="the student's label in the results' network dimension (default: student), e.g. seed1")
     p.add_argument("--networks", nargs="+", choices=("teacher", "student"), default=["teacher", "student"])
     p.add_argument("--targets", nargs="+", choices=("two_petal", "butterfly"), default=["two_petal", "butterfly"])
     p.add_argument("--variants", nargs="+", choices=("soft", "hard"), default=["soft", "hard"])
@@ -187,6 +193,16 @@ def _teacher_from(path: Path | None):
     from cabra_models.training.teacher import load_teacher_checkpoint
 
     return load_teacher_checkpoint(path) if path else load_teacher()
+
+
+def _student_from(path: Path | None):
+    """The shipped student, a shipped student's folder (``data/student_seeds/seed1``) or a training checkpoint."""
+    from cabra_models.shipped import load_student
+    from cabra_models.training.student import load_student_checkpoint
+
+    if path is None:
+        return load_student()
+    return load_student(path) if Path(path).is_dir() else load_student_checkpoint(path)
 
 
 def _schedule(parser, args, train_cls, kind: str):
@@ -304,8 +320,6 @@ def _transfer(parser, args, argv: list[str]) -> int:
     import time
 
     from cabra_models.runtime import torch_settings
-    from cabra_models.shipped import load_student
-    from cabra_models.training.student import load_student_checkpoint
     from cabra_models.transfer import TransferConfig, run_transfer, save_transfer
 
     if args.print_only:
@@ -316,13 +330,15 @@ def _transfer(parser, args, argv: list[str]) -> int:
     config = _build(parser, TransferConfig, config_values(TransferConfig, args))
     if args.seeds < 1:
         parser.error(f"--seeds must be at least 1, got {args.seeds}")
+    if args.student_name == "teacher" or not args.student_name:
+        parser.error(f"--student-name must be a non-empty label other than 'teacher', got {args.student_name!r}")
     networks = {}
     if "teacher" in args.networks:
         networks["teacher"] = _teacher_from(args.teacher)
     if "student" in args.networks:
-        networks["student"] = load_student_checkpoint(args.student) if args.student else load_student()
+        networks[args.student_name] = _student_from(args.student)
     code_pairs = None
-    if config.init == "composed" and "student" in networks:
+    if config.init == "composed" and "student" in args.networks:
         if args.student is not None:
             parser.error("--init composed takes the shipped student's natural code pairs; drop --student")
         from cabra_models.shipped import STUDENT_DIR, shipped_info
@@ -402,7 +418,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "ship-student":
         from cabra_models.shipped import ship_student
 
-        print(ship_student(args.checkpoint, args.dest, half=args.half))
+        print(ship_student(args.checkpoint, args.dest, half=args.half, snapshots=not args.no_snapshots))
         return 0
     if args.command == "sweep":
         return _sweep(parser, args)

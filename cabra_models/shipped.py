@@ -16,14 +16,15 @@ from cabra_models.model_card import write_model_card
 from cabra_models.runtime import rng_preserved
 from cabra_models.teacher import Teacher, TeacherConfig
 
-__all__ = ["ABLATIONS_DIR", "DATA_DIR", "STUDENT_DIR", "TEACHER_DIR", "ablation_names", "load_ablation",
-           "load_student", "load_student_snapshot", "load_teacher",
+__all__ = ["ABLATIONS_DIR", "DATA_DIR", "SEEDS_DIR", "STUDENT_DIR", "TEACHER_DIR", "ablation_names", "load_ablation",
+           "load_student", "load_student_seed", "load_student_snapshot", "load_teacher", "student_seeds",
            "ship_student", "ship_teacher", "shipped_info", "student_snapshots"]
 
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 TEACHER_DIR = DATA_DIR / "teacher"
 STUDENT_DIR = DATA_DIR / "student"
 ABLATIONS_DIR = DATA_DIR / "ablations"  # one student per folder, loaded by name (load_ablation)
+SEEDS_DIR = DATA_DIR / "student_seeds"  # the shipped recipe at other training seeds, seed<N>/ (load_student_seed)
 #: float16 weights ship only if they move no task's held-out hand L1 by more than this (m)
 FLOAT16_TOLERANCE = 1e-4
 
@@ -215,3 +216,44 @@ def load_ablation(name: str, folder: str | Path = ABLATIONS_DIR):
     if name not in names:
         raise KeyError(f"no ablation {name!r} in {folder}; shipped: {names}")
     return load_student(Path(folder) / name)
+
+
+def student_seeds(folder: str | Path = SEEDS_DIR) -> dict[int, Path]:
+    """Every shipped student of the shipped recipe, by training seed -> its folder: the shipped
+    student (``data/student``) under its own seed, the others from ``folder`` (``seed<N>/``).
+
+    A folder's name must agree with the seed its ``config.json`` was trained with.
+
+    Example
+    -------
+    >>> seeds = student_seeds()
+    >>> seeds[0] == STUDENT_DIR
+    True
+    """
+    found = {int(shipped_info(STUDENT_DIR)["train_config"]["seed"]): STUDENT_DIR}
+    for sub in sorted(Path(folder).glob("seed*")) if Path(folder).is_dir() else []:
+        if not (sub / "manifest.json").is_file():
+            continue
+        seed = int(shipped_info(sub)["train_config"]["seed"])
+        if sub.name != f"seed{seed}":
+            raise ValueError(f"{sub}: the folder says {sub.name} but its config.json was trained with seed {seed}")
+        if seed in found:
+            raise ValueError(f"seed {seed} is shipped twice: {found[seed]} and {sub}")
+        found[seed] = sub
+    return dict(sorted(found.items()))
+
+
+def load_student_seed(seed: int, folder: str | Path = SEEDS_DIR):
+    """The shipped recipe's student trained with ``seed`` (checksums verified); seed 0 is the shipped student.
+
+    Example
+    -------
+    >>> load_student_seed(99)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    KeyError: 'no student of training seed 99 is shipped; shipped seeds: [0...]'
+    """
+    seeds = student_seeds(folder)
+    if seed not in seeds:
+        raise KeyError(f"no student of training seed {seed} is shipped; shipped seeds: {sorted(seeds)}")
+    return load_student(seeds[seed])

@@ -179,9 +179,9 @@ def compute(student, teacher, config: Fig3Config = Fig3Config()) -> xr.Dataset:
 
 
 def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False, config: Fig3Config = Fig3Config(),
-            use_cache: bool = True) -> xr.Dataset:
-    """Figure 3's data from the shipped student and teacher, cached (keyed by ``config`` and the
-    shipped files' checksums).
+            use_cache: bool = True, student_folder: Path | None = None) -> xr.Dataset:
+    """Figure 3's data from the shipped student (or the shipped student in ``student_folder``, e.g. an
+    extra training seed's) and teacher, cached (keyed by ``config`` and the shipped files' checksums).
 
     Examples
     --------
@@ -192,8 +192,9 @@ def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False, config: F
     """
     from cabra_models.shipped import STUDENT_DIR, TEACHER_DIR, load_student, load_teacher
 
-    key = {**asdict(config), "version": CACHE_VERSION, "inputs": shipped_manifests(INPUT_COMMAND)}
-    return cached_dataset(NAME, key, lambda: compute(load_student(STUDENT_DIR), load_teacher(TEACHER_DIR), config), cache_dir,
+    folder = Path(student_folder or STUDENT_DIR)
+    key = {**asdict(config), "version": CACHE_VERSION, "inputs": shipped_manifests(INPUT_COMMAND, (folder, "teacher"))}
+    return cached_dataset(NAME, key, lambda: compute(load_student(folder), load_teacher(TEACHER_DIR), config), cache_dir,
                           refresh=refresh, use_cache=use_cache)
 
 

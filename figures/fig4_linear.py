@@ -219,9 +219,9 @@ def compute(history: dict, student, teacher, train_config: dict, config: Fig4Con
 
 
 def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False, config: Fig4Config = Fig4Config(),
-            use_cache: bool = True) -> xr.Dataset:
-    """Figure 4's data from the shipped student and teacher, cached (keyed by ``config`` and the
-    shipped files' checksums).
+            use_cache: bool = True, student_folder: Path | None = None) -> xr.Dataset:
+    """Figure 4's data from the shipped student (or the shipped student in ``student_folder``) and
+    teacher, cached (keyed by ``config`` and the shipped files' checksums).
 
     Examples
     --------
@@ -231,18 +231,43 @@ def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False, config: F
     1800
     """
     from cabra_models.shipped import (STUDENT_DIR, TEACHER_DIR, load_student, load_student_snapshot, load_teacher,
-                                      shipped_info, student_snapshots)
+                                      shipped_info, student_seeds, student_snapshots)
 
-    hist_path = require(DATA_DIR / "student" / "history.json", INPUT_COMMAND)
+    folder = Path(student_folder or STUDENT_DIR)
+    hist_path = require(folder / "history.json", INPUT_COMMAND)
     key = {**asdict(config), "version": CACHE_VERSION, "variants": [list(v[:2]) + [v[2]] for v in RANK_VARIANTS],
-           "inputs": shipped_manifests(INPUT_COMMAND)}
+           "inputs": shipped_manifests(INPUT_COMMAND, (folder, "teacher"))}
 
     def build() -> xr.Dataset:
-        snapshots = {it: load_student_snapshot(it, STUDENT_DIR) for it in student_snapshots(STUDENT_DIR)}
-        return compute(json.loads(hist_path.read_text()), load_student(STUDENT_DIR), load_teacher(TEACHER_DIR),
-                       shipped_info(STUDENT_DIR)["train_config"], config, snapshots=snapshots)
+        snapshots = {it: load_student_snapshot(it, folder) for it in student_snapshots(folder)}
+        return compute(json.loads(hist_path.read_text()), load_student(folder), load_teacher(TEACHER_DIR),
+                       shipped_info(folder)["train_config"], config, snapshots=snapshots)
 
-    return cached_dataset(NAME, key, build, cache_dir, refresh=refresh, use_cache=use_cache)
+    data = cached_dataset(NAME, key, build, cache_dir, refresh=refresh, use_cache=use_cache)
+    return with_seed_curves(data, student_seeds()) if student_folder is None else data
+
+
+def with_seed_curves(data: xr.Dataset, seeds: dict[int, Path]) -> xr.Dataset:
+    """``data`` with every shipped training seed's held-out mean L1 and ranks over training (from
+    their histories, on ``data``'s iterations; NaN where a history has none) as ``seed_mean_l1`` and
+    ``seed_rank_<kind>`` over ``train_seed``.
+
+    Examples
+    --------
+    >>> d = with_seed_curves(prepare(config=SMALL).drop_dims("train_seed"), {})
+    >>> d["seed_mean_l1"].dims, d.sizes["train_seed"]
+    (('train_seed', 'iteration'), 0)
+    """
+    its = data["iteration"].values
+    curves = {"mean_l1": [], **{f"rank_{k}": [] for k in KINDS}}
+    for folder in seeds.values():
+        h = _history_arrays(json.loads(Path(folder, "history.json").read_text()))
+        at = {int(i): n for n, i in enumerate(h["iteration"])}
+        for name, rows in curves.items():
+            rows.append([h[name][at[int(i)]] if int(i) in at else np.nan for i in its])
+    shape = (len(seeds), len(its))
+    return data.assign({f"seed_{name}": (("train_seed", "iteration"), np.asarray(rows, dtype=float).reshape(shape))
+                        for name, rows in curves.items()}).assign_coords(train_seed=list(seeds))
 
 
 # ---------------------------------------------------------------- panels
@@ -264,6 +289,10 @@ def panel_hand_l1(ax: Axes, data: xr.Dataset) -> None:
     for col, task in zip(colors, data["task"].values):
         ax.plot(it, data["hand_l1"].sel(task=task), color=col, lw=0.8, marker="o", ms=2, label=str(task))
     ax.plot(it, data["mean_l1"], color="k", lw=1.8, label="mean")
+    if "seed_mean_l1" in data and data.sizes["train_seed"] > 1:
+        seeds = data["seed_mean_l1"].values
+        ax.fill_between(it, np.nanmin(seeds, axis=0), np.nanmax(seeds, axis=0), color="0.5", alpha=0.3, lw=0,
+                        label=f"mean, range over {data.sizes['train_seed']} seeds")
     ax.set_yscale("log")
     ax.set_xlabel("training iteration")
     ax.set_ylabel("held-out hand L1 (m)")
@@ -288,6 +317,13 @@ def panel_ranks(ax: Axes, data: xr.Dataset) -> None:
         ax.plot([it[-1]], [float(data["check_rank"].sel(kind=kind))], ls="none", marker="o", ms=5, mfc="none",
                 mec=colors[kind], mew=0.8)
         ax.axhline(paper[kind], color=colors[kind], ls="--", lw=0.7)
+        if "seed_rank_core" in data and data.sizes["train_seed"] > 1:  # the other training seeds
+            for s in data["train_seed"].values:
+                curve = data[f"seed_rank_{kind}"].sel(train_seed=s).values
+                if not np.allclose(curve, m, equal_nan=True):
+                    ax.plot(it, curve, color=colors[kind], lw=0.6, ls=":")
+    if "seed_rank_core" in data and data.sizes["train_seed"] > 1:
+        ax.plot([], [], ls=":", color="0.3", lw=0.6, label="other training seeds")
     ax.plot([], [], ls="none", marker="o", mfc="none", mec="0.3", label="recomputed from weights")
     ax.plot([], [], ls="--", color="0.3", lw=0.7, label="paper")
     ax.set_xlabel("training iteration")

@@ -179,8 +179,9 @@ def _rollout_path(config: Fig5Config, network: str, weights: dict[str, str],
 
 
 def rollouts(config: Fig5Config = Fig5Config(), cache_dir: Path | None = CACHE_DIR,
-             refresh: bool = False) -> tuple[xr.Dataset, xr.Dataset]:
-    """The shipped teacher's and student's rollouts of Figure 5, cached as netCDF.
+             refresh: bool = False, student_folder: Path | None = None) -> tuple[xr.Dataset, xr.Dataset]:
+    """The shipped teacher's and student's (or ``student_folder``'s shipped student's) rollouts of
+    Figure 5, cached as netCDF.
 
     Keyed by the conditions and both models' weight hashes. The student's dataset keeps only
     ``hidden`` (``h~_t``), ``core`` (``h_t``) and the small variables.
@@ -209,9 +210,9 @@ def rollouts(config: Fig5Config = Fig5Config(), cache_dir: Path | None = CACHE_D
 
     require(DATA_DIR / "teacher" / "weights.safetensors",
             "python -m cabra_models ship-teacher runs/teacher/best.pt")
-    require(DATA_DIR / "student" / "weights.safetensors",
-            "python -m cabra_models ship-student runs/student/best.pt")
-    teacher, student = load_teacher(), load_student()
+    folder = Path(student_folder or DATA_DIR / "student")
+    require(folder / "weights.safetensors", "python -m cabra_models ship-student runs/student/best.pt")
+    teacher, student = load_teacher(), load_student(folder)
     weights = dict(teacher=weights_hash(teacher), student=weights_hash(student))
     phis = np.asarray(direction_grid("test"), dtype=np.float64)
     if phis.size != config.n_directions:  # other grids: evenly spaced, as the test grid

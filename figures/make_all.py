@@ -33,7 +33,7 @@ from tqdm.auto import tqdm
 from tqdm.contrib.logging import logging_redirect_tqdm
 
 from figures import style
-from figures.numbers import Number, build_report, format_value, write_report
+from figures.numbers import Number, build_report, format_spread, format_value, write_report
 from figures.paths import CACHE_DIR, OUT_DIR, MissingInput
 from figures.registry import FIGURES, FigureSpec, select
 
@@ -237,12 +237,13 @@ def write_gallery(outcomes: Sequence[Outcome], rows: Sequence[dict], out_dir: Pa
         parts.append(caption_html(o.caption))
         mine = [r for r in rows if r["figure"] == o.name]
         if mine:
-            parts.append("<table><tr><th>number</th><th>what</th><th>ours</th><th>paper</th><th>unit</th>"
-                         "<th>paper section</th><th>status</th></tr>")
+            parts.append("<table><tr><th>number</th><th>what</th><th>ours</th><th>training seeds</th><th>paper</th>"
+                         "<th>unit</th><th>paper section</th><th>status</th></tr>")
             for r in mine:
                 what = html.escape(r["what"]) + (f"<br><small>{html.escape(r['note'])}</small>" if r["note"] else "")
                 parts.append(f"<tr><td><code>{html.escape(r['id'])}</code></td><td>{what}</td>"
-                             f"<td>{format_value(r['ours'])}</td><td>{format_value(r['paper'], r['approx'])}</td>"
+                             f"<td>{format_value(r['ours'])}</td><td>{html.escape(format_spread(r))}</td>"
+                             f"<td>{format_value(r['paper'], r['approx'])}</td>"
                              f"<td>{html.escape(r['unit'])}</td><td>{html.escape(r['section'])}</td>"
                              f"<td>{html.escape(r['status'])}</td></tr>")
             parts.append("</table>")

@@ -29,7 +29,7 @@ from typing import Any, Iterable, Mapping
 
 from figures.paths import PAPER_NUMBERS
 
-__all__ = ["Number", "build_report", "format_value", "load_paper_numbers", "to_markdown",
+__all__ = ["Number", "build_report", "format_spread", "format_value", "load_paper_numbers", "to_markdown",
            "write_report"]
 
 DASH = "—"
@@ -55,11 +55,20 @@ class Number:
         Key of the paper's value in ``paper_numbers.toml``; ``None`` when the paper gives none.
     note : str
         How it was computed (conditions, seeds), shown in the report.
+    spread_of : str, optional
+        Makes this the spread over training seeds of our number with this id: ``values`` holds one
+        value per seed and ``value`` their mean; the report prints mean, sd and n in that number's
+        row rather than a row of its own.
+    values : tuple of float
+        The per-seed values (with ``spread_of``).
 
     Examples
     --------
     >>> Number("x", "fig1", "demo", 0.1, "Hz").paper_id is None
     True
+    >>> s = Number.spread("x", "seeds", [0.1, 0.3])
+    >>> s.spread_of, round(s.value, 3), s.sd, s.n
+    ('x', 0.2, 0.1414213562373095, 2)
     """
 
     id: str
@@ -69,6 +78,30 @@ class Number:
     unit: str
     paper_id: str | None = None
     note: str = ""
+    spread_of: str | None = None
+    values: tuple[float, ...] = ()
+
+    @classmethod
+    def spread(cls, of: str, figure: str, values, note: str = "") -> "Number":
+        """The spread over training seeds of our number ``of``: one value per seed."""
+        values = tuple(float(v) for v in values)
+        if not values:
+            raise ValueError(f"the seed spread of {of!r} needs at least one value")
+        return cls(f"{of}@seeds", figure, f"{of} over training seeds", sum(values) / len(values), "",
+                   note=note, spread_of=of, values=values)
+
+    @property
+    def n(self) -> int:
+        """How many seeds (1 for a plain number)."""
+        return len(self.values) or 1
+
+    @property
+    def sd(self) -> float:
+        """Standard deviation over the seeds (ddof 1; NaN for fewer than two)."""
+        if len(self.values) < 2:
+            return math.nan
+        m = sum(self.values) / len(self.values)
+        return math.sqrt(sum((v - m) ** 2 for v in self.values) / (len(self.values) - 1))
 
 
 def load_paper_numbers(path: Path = PAPER_NUMBERS) -> list[dict[str, Any]]:
@@ -157,6 +190,8 @@ def build_report(
     paper = load_paper_numbers() if paper is None else paper
     status = dict(status or {})
     ours = list(ours)
+    spreads = {n.spread_of: n for n in ours if n.spread_of is not None}
+    ours = [n for n in ours if n.spread_of is None]
     by_id = {p["id"]: p for p in paper}
     seen: set[str] = set()
     matched: dict[str, Number] = {}
@@ -188,15 +223,43 @@ def build_report(
             "approx": bool(p.get("approx", False)), "unit": p["unit"],
             "section": p["section"], "status": why,
             "note": "; ".join(s for s in (p.get("note", ""), n.note if n else "") if s),
+            **_seed_cells(spreads.pop(n.id, None) if n is not None else None),
         })
     for n in ours:
         if n.paper_id is None:
             rows.append({
                 "figure": n.figure, "id": n.id, "what": n.what, "ours": float(n.value),
                 "paper": None, "approx": False, "unit": n.unit, "section": DASH,
-                "status": "ours only", "note": n.note,
+                "status": "ours only", "note": n.note, **_seed_cells(spreads.pop(n.id, None)),
             })
+    for of, sp in spreads.items():  # the number itself was not rendered this run
+        rows.append({"figure": sp.figure, "id": of, "what": sp.what, "ours": None, "paper": None,
+                     "approx": False, "unit": "", "section": DASH, "status": "seed spread only",
+                     "note": sp.note, **_seed_cells(sp)})
     return rows
+
+
+def _seed_cells(spread: Number | None) -> dict[str, Any]:
+    """A row's seed columns: the per-seed values, their mean, sd (ddof 1) and n."""
+    if spread is None:
+        return {"seeds": None, "seeds_mean": None, "seeds_sd": None, "seeds_n": 1}
+    return {"seeds": list(spread.values), "seeds_mean": float(spread.value),
+            "seeds_sd": None if spread.n < 2 else spread.sd, "seeds_n": spread.n}
+
+
+def format_spread(row: Mapping[str, Any]) -> str:
+    """A row's seed columns as ``mean ± sd (n=N)``; "—" for a number of one seed.
+
+    Examples
+    --------
+    >>> format_spread({"seeds_mean": 0.2, "seeds_sd": 0.01414, "seeds_n": 3})
+    '0.2 ± 0.014 (n=3)'
+    >>> format_spread({"seeds_n": 1})
+    '—'
+    """
+    if row.get("seeds_n", 1) < 2:
+        return DASH
+    return f"{format_value(row['seeds_mean'])} ± {row['seeds_sd']:.2g} (n={row['seeds_n']})"
 
 
 def to_markdown(rows: list[dict[str, Any]]) -> str:
@@ -207,13 +270,14 @@ def to_markdown(rows: list[dict[str, Any]]) -> str:
     >>> print(to_markdown([{"figure": "fig1", "id": "a", "what": "w", "ours": 1.0,
     ...     "paper": None, "approx": False, "unit": "Hz", "section": "—", "status": "ours only",
     ...     "note": ""}]).splitlines()[2])
-    | fig1 | a | w | 1 | — | Hz | — | ours only |
+    | fig1 | a | w | 1 | — | — | Hz | — | ours only |
     """
-    head = "| figure | number | what | ours | paper | unit | paper section | status |"
-    lines = [head, "|" + "---|" * 8]
+    head = ("| figure | number | what | ours (shipped) | training seeds: mean ± sd (n) | paper | unit "
+            "| paper section | status |")
+    lines = [head, "|" + "---|" * 9]
     for r in rows:
         what = r["what"] + (f" ({r['note']})" if r["note"] else "")
-        cells = [r["figure"], r["id"], what, format_value(r["ours"]),
+        cells = [r["figure"], r["id"], what, format_value(r["ours"]), format_spread(r),
                  format_value(r["paper"], r["approx"]), r["unit"], r["section"], r["status"]]
         lines.append("| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |")
     return "\n".join(lines)

@@ -123,7 +123,7 @@ def cache_file(name: str, config: dict[str, Any], cache_dir: Path | None = None,
 
 def shipped_manifests(command: str, folders=("student", "teacher")) -> list[str]:
     """The ``manifest.json`` texts of shipped models (their checksums), for a cache key; a missing
-    one raises :class:`MissingInput` naming ``command``."""
+    one raises :class:`MissingInput` naming ``command``. ``folders`` are under ``data/`` or absolute."""
     return [require(DATA_DIR / sub / "manifest.json", command).read_text() for sub in folders]
 
 

@@ -38,7 +38,7 @@ stop the others.
 Examples
 --------
 >>> [spec.name for spec in FIGURES]
-['fig1', 'fig2', 'fig3', 'fig4', 'fig5', 'fig6', 'figS1', 'figS4']
+['fig1', 'fig2', 'fig3', 'fig4', 'fig5', 'fig6', 'figS1', 'figS2', 'figS3', 'figS4', 'seeds']
 >>> select(["fig1"])[0].title
 'Adapter banks as thalamocortical loops'
 
@@ -107,7 +107,11 @@ FIGURES: tuple[FigureSpec, ...] = (
     FigureSpec("fig5", "figures.fig5_dsa_subspaces", "Teacher vs student dynamics and geometry", fast=False),
     FigureSpec("fig6", "figures.fig6_transfer", "Out-of-distribution two-petal transfer"),
     FigureSpec("figS1", "figures.figS1_butterfly", "Butterfly transfer"),
+    FigureSpec("figS2", "figures.figS2_auxloss", "Auxiliary-loss ablation: transfer"),
+    FigureSpec("figS3", "figures.figS3_adapters", "Adapter-bank ablation: learning the suite"),
     FigureSpec("figS4", "figures.figS4_hard_transfer", "Hard (straight-through) two-petal transfer"),
+    # after the figures whose numbers it repeats per seed: the shipped seed's come from their caches
+    FigureSpec("seeds", "figures.seeds_spread", "Headline numbers over training seeds", fast=False),
 )
 
 

@@ -1,0 +1,198 @@
+r"""Figure S2 (``fig:auxloss-ablation``): the auxiliary losses and transfer.
+
+Three students of one recipe but for the auxiliary losses, each put through the soft two-petal
+(350 steps) and butterfly (600 steps) transfer of Figure 6 (:mod:`figures.fig6_transfer`, same
+protocol, 5 initialisation seeds): the paper's full configuration (DIAYN on,
+``data/ablations/diayn``), the paper's "No DIAYN" (our shipped student, ``data/student``) and
+"No DIAYN, no exc" (also no excitation loss, ``data/ablations/no-diayn-no-exc``). The runs are not
+made here: the shipped student's are in ``data/transfer/transfer.nc`` and the ablations' in
+``data/transfer/ablations.nc`` (network = the ablation's name), made by::
+
+    python -m cabra_models transfer --networks student --variants soft --append \
+        --student data/ablations/<name> --student-name <name> --out data/transfer/ablations.nc
+
+Panels
+------
+Top row two-petal, bottom row butterfly
+    The target (one colour per 50-step segment), then each configuration's final hand path (the
+    initialisation seed with the median final loss) over the target (dashed), its final hand L1
+    (whole trial, mean over the 5 seeds) in the title and the teacher's in the target's title. A
+    configuration whose runs are not shipped yet says so, with the command.
+
+Choices where the paper is silent
+---------------------------------
+- One training seed per configuration, as the paper (the shipped student's seed spread is in the
+  ``seeds`` figure); L1 printed in the panels; "final" = after the last update, as in Figure 6.
+
+Examples
+--------
+>>> len(draw(_example()).axes)
+8
+"""
+
+from __future__ import annotations
+
+import logging
+import textwrap
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+
+from figures import style
+from figures.fig6_transfer import (
+    NETWORK_COLORS,
+    TRANSFER_FILE,
+    TransferFigureData,
+    _frame,
+    _movement,
+    load_transfer_figure,
+    panel_path,
+    panel_target,
+)
+from figures.numbers import Number
+from figures.paths import CACHE_DIR, DATA_DIR, MissingInput
+
+__all__ = ["ABLATION_TRANSFER_FILE", "CONFIGS", "S2Data", "draw", "numbers", "prepare"]
+
+log = logging.getLogger(__name__)
+NAME = "figS2"
+ABLATION_TRANSFER_FILE = DATA_DIR / "transfer" / "ablations.nc"
+TARGETS = ("two_petal", "butterfly")
+#: (network in the transfer results, label, the paper's name, paper id stem or None)
+CONFIGS = (("diayn", "full (DIAYN on)", "full", "ablation_full"),
+           ("student", "No DIAYN (shipped)", "No DIAYN", None),
+           ("no-diayn-no-exc", "No DIAYN, no exc", "No DIAYN, no exc", None))
+COMMAND = ("python -m cabra_models transfer --networks student --variants soft --append --student "
+           "data/ablations/{name} --student-name {name} --out data/transfer/ablations.nc")
+
+
+@dataclass
+class S2Data:
+    """Per target: the shipped teacher-and-student runs, the ablations' runs (``None`` where not
+    shipped), and why a configuration is missing."""
+
+    shipped: dict[str, TransferFigureData]
+    ablations: dict[str, TransferFigureData | None]
+    missing: dict[str, str] = field(default_factory=dict)
+
+    def runs(self, target: str, network: str) -> TransferFigureData | None:
+        """The data holding ``network``'s runs on ``target``, or ``None``."""
+        for data in (self.shipped[target], self.ablations.get(target)):
+            if data is not None and network in data.networks:
+                return data
+        return None
+
+
+def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False, path: Path = TRANSFER_FILE,
+            ablation_path: Path = ABLATION_TRANSFER_FILE) -> S2Data:
+    """Figure S2's data: the shipped soft runs of both targets and the ablations' (cached)."""
+    shipped = {t: load_transfer_figure(f"{NAME}-shipped", t, "soft", cache_dir, refresh, path) for t in TARGETS}
+    ablations: dict[str, TransferFigureData | None] = {}
+    missing: dict[str, str] = {}
+    for t in TARGETS:
+        try:
+            ablations[t] = load_transfer_figure(f"{NAME}-ablations", t, "soft", cache_dir, refresh, ablation_path)
+        except MissingInput as err:
+            ablations[t] = None
+            missing[t] = str(err)
+    data = S2Data(shipped, ablations, missing)
+    for t in TARGETS:
+        for net, *_ in CONFIGS:
+            if data.runs(t, net) is None:
+                missing.setdefault(f"{t}/{net}", COMMAND.format(name=net))
+    return data
+
+
+def panel_missing(ax: Axes, data: TransferFigureData, label: str, command: str) -> None:
+    """A configuration whose runs are not shipped: the target faint and the command that makes them."""
+    ax.plot(*data.target_path[_movement(data)].T, color="0.85", lw=0.8, ls="--")
+    _frame(ax, data)
+    ax.set_title(f"{label}: not run yet", fontsize=6)
+    ax.text(0.5, 0.02, textwrap.fill(command, 52), transform=ax.transAxes, ha="center", va="bottom",
+            fontsize=3.5, family="monospace")
+
+
+def draw(data: S2Data) -> Figure:
+    """The 2 x 4 grid: target, full, No DIAYN, No DIAYN no exc; two-petal on top, butterfly below.
+
+    Examples
+    --------
+    >>> [ax.get_title() for ax in draw(_example()).axes][:2]
+    ['two-petal (teacher 0.040 m)', 'full (DIAYN on): 0.010 m']
+    """
+    with style.figure_style():
+        fig = Figure(figsize=(style.DOUBLE_COLUMN, 3.8))
+        gs = fig.add_gridspec(len(TARGETS), 1 + len(CONFIGS), wspace=0.15, hspace=0.3, left=0.02, right=0.98,
+                              bottom=0.03, top=0.9)
+        for r, target in enumerate(TARGETS):
+            shipped = data.shipped[target]
+            ax = fig.add_subplot(gs[r, 0])
+            panel_target(ax, shipped)
+            ax.set_title(f"{target.replace('_', '-')} (teacher {shipped.summary['teacher_final']:.3f} m)")
+            for c, (net, label, _, _) in enumerate(CONFIGS, start=1):
+                ax = fig.add_subplot(gs[r, c])
+                runs = data.runs(target, net)
+                if runs is None:
+                    panel_missing(ax, shipped, label, data.missing.get(f"{target}/{net}", ""))
+                    continue
+                panel_path(ax, runs, net)
+                ax.set_title(f"{label}: {runs.summary[f'{net}_final']:.3f} m",
+                             color=NETWORK_COLORS.get(net, "k"))
+            if r == 0:
+                style.panel_label(fig.axes[0], "A", x=0.0, y=1.12)
+        style.panel_label(fig.axes[1 + len(CONFIGS)], "B", x=0.0, y=1.12)
+        fig.suptitle("Auxiliary-loss ablation: final soft-policy paths (median of 5 initialisation seeds)",
+                     fontsize=7)
+    return fig
+
+
+def numbers(data: S2Data) -> list[Number]:
+    """Each configuration's final hand L1 on both targets (the paper's full: 0.005 and 0.011) and
+    the teacher's over it.
+
+    Examples
+    --------
+    >>> [n.paper_id for n in numbers(_example())][:2]
+    ['ablation_full_twopetal', None]
+    """
+    out = []
+    for target in TARGETS:
+        tag = target.replace("_", "")
+        teacher = data.shipped[target].summary["teacher_final"]
+        for net, label, paper_name, stem in CONFIGS:
+            runs = data.runs(target, net)
+            if runs is None:
+                continue
+            s, n_seeds = runs.summary, runs.loss.shape[1]
+            out.append(Number(f"figS2_{tag}_{net}_final", NAME, f"{target} soft transfer, {label}: final hand L1",
+                              s[f"{net}_final"], "m", paper_id=f"{stem}_{tag}" if stem else None,
+                              note=f"the paper's '{paper_name}'; mean over {n_seeds} seeds, std {s[f'{net}_final_std']:.4f}"))
+            out.append(Number(f"figS2_{tag}_{net}_teacher_ratio", NAME, f"{target}: teacher / {label}, final hand L1",
+                              teacher / s[f"{net}_final"], "ratio", note="paper: all three well below the teacher"))
+    return out
+
+
+def _example() -> S2Data:
+    """Stand-in data: Figure 6's example, the student relabelled as each configuration."""
+    import dataclasses
+
+    from figures.fig6_transfer import _example as fig6_example
+
+    base = fig6_example()
+    base.summary["teacher_final"] = 0.04
+    relabel = {}
+    for net, *_ in CONFIGS:
+        if net == "student":
+            continue
+        s = dict(base.summary, **{f"{net}_{k[len('student_'):]}": v for k, v in base.summary.items()
+                                  if k.startswith("student_")})
+        s[f"{net}_final"] = 0.01
+        relabel[net] = s
+    abl = dataclasses.replace(base, networks=["diayn", "no-diayn-no-exc"], loss=base.loss[[1, 1]],
+                              hand=base.hand[[1, 1]], weights=base.weights[[1, 1]],
+                              shown_seed={"diayn": base.shown_seed["student"],
+                                          "no-diayn-no-exc": base.shown_seed["student"]},
+                              summary={**relabel["diayn"], **relabel["no-diayn-no-exc"]})
+    return S2Data({t: base for t in TARGETS}, {t: abl for t in TARGETS})
