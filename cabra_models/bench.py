@@ -16,6 +16,12 @@
     the paper's size (H=256, K=10, batch 32, L=300: delay 50), on synthetic demonstrations;
     ``--no-adapters`` times the decoder without the adapter bank (the LSTM + arm floor).
 
+``python -m cabra_models.bench sweep``
+    two student-iteration jobs side by side (one thread each, the way a sweep trains two students on
+    a 2-core machine): as two plain processes, on a dask LocalCluster with dask's default worker
+    settings, and on the sweep's own cluster (:data:`cabra_models.sweep.WORKER_CONFIG`); prints
+    seconds per iteration and each engine's slowdown against plain processes.
+
 The cores must be idle: a benchmark timed beside a training run is meaningless.
 """
 from __future__ import annotations
@@ -226,7 +232,7 @@ def _report_plant(res: dict[str, tuple[float, float]], batch: int, steps: int, t
 
 @_confined(flush_denormal=True)  # as training does
 def bench_student(batch: int = 32, steps: int = 300, threads: int = 2, repeats: int = 5,
-                  adapters: bool = True) -> dict[str, tuple[float, float]]:
+                  adapters: bool = True, impls=("fused", "reference")) -> dict[str, tuple[float, float]]:
     """Seconds per student training iteration (best, median of ``repeats``) with the fused decoder
     and with the plain-autograd reference decoder (every adapter at every step), and the fused
     iteration's parts."""
@@ -261,8 +267,47 @@ def bench_student(batch: int = 32, steps: int = 300, threads: int = 2, repeats: 
             for name, a, b in zip(("encoder forward", "decoder forward", "losses + backward", "optimizer"), t, t[1:]):
                 parts.setdefault(name, []).append(b - a)
 
-    out = {impl: _best_of(lambda: iteration(impl), repeats) for impl in ("fused", "reference")}
+    out = {impl: _best_of(lambda: iteration(impl), repeats) for impl in impls}
     out["parts"] = {k: statistics.median(v) for k, v in parts.items()}
+    return out
+
+
+def student_iterations_job(config: dict, seed: int, folder) -> dict:
+    """A sweep job (``cabra_models.bench:student_iterations_job``): ``config["iterations"]`` fused
+    student training iterations at one thread (batch 32, 300 steps); the median seconds each."""
+    res = bench_student(threads=1, repeats=int(config["iterations"]), impls=("fused",))
+    return {"seconds_per_iteration": res["fused"][1]}
+
+
+def bench_sweep(iterations: int = 8) -> dict[str, float]:
+    """Median seconds per student iteration of two jobs run side by side, per engine."""
+    import concurrent.futures
+    import multiprocessing
+    import tempfile
+
+    import dask
+    from distributed import Client, LocalCluster
+
+    from cabra_models.sweep import WORKER_CONFIG, Job, run_sweep
+
+    jobs = [Job("bench", "cabra_models.bench:student_iterations_job", {"iterations": iterations}, seed)
+            for seed in (0, 1)]
+    out = {}
+    with concurrent.futures.ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        res = list(pool.map(student_iterations_job, [j.config for j in jobs], [0, 1], [None, None]))
+    out["plain processes"] = statistics.mean(r["seconds_per_iteration"] for r in res)
+
+    def on(client) -> float:
+        report = run_sweep(jobs, tempfile.mkdtemp(), client=client, progress=False)
+        if report.failed:
+            raise RuntimeError(report.summary())
+        return statistics.mean(r["seconds_per_iteration"] for r in report.finished.values())
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as cluster, Client(cluster) as c:
+        out["dask, default worker settings"] = on(c)
+    with dask.config.set(WORKER_CONFIG), LocalCluster(n_workers=2, threads_per_worker=1,
+                                                      dashboard_address=None) as cluster, Client(cluster) as c:
+        out["dask, the sweep's settings"] = on(c)
     return out
 
 
@@ -285,6 +330,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--no-adapters", action="store_true")
+    p = sub.add_parser("sweep", help="two student jobs side by side: plain processes against dask")
+    p.add_argument("--iterations", type=int, default=8)
     args = parser.parse_args(argv)
     load = os.getloadavg()[0]
     if load > 0.5:
@@ -300,6 +347,12 @@ def main(argv: list[str] | None = None) -> None:
             print(f"  {impl:9s} decoder: best {res[impl][0]:.3f} s, median {res[impl][1]:.3f} s")
         print(f"  fused / reference: {res['reference'][0] / res['fused'][0]:.2f}x faster (best of {args.repeats})")
         print("  fused iteration, median parts: " + ", ".join(f"{k} {v:.3f} s" for k, v in res["parts"].items()))
+    elif args.what == "sweep":
+        res = bench_sweep(args.iterations)
+        base = res["plain processes"]
+        print(f"two student jobs side by side, one thread each, median of {args.iterations} iterations:")
+        for name, sec in res.items():
+            print(f"  {name:32s} {sec:.3f} s per iteration  ({sec / base:.2f}x plain processes)")
     elif args.what == "teacher":
         _report_teacher(bench_teacher(args.batch, threads=args.threads, repeats=args.repeats), args.batch,
                         args.threads)

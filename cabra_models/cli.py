@@ -444,18 +444,35 @@ def _sweep(parser, args) -> int:
 
 
 def _print_ablations() -> None:
-    """Held-out hand L1 per task of the shipped student and every shipped ablation (from config.json)."""
+    """Held-out hand L1 per task of the shipped student and every shipped ablation (from config.json),
+    and their soft transfer (final hand L1, mean over the initialisation seeds) where it was run."""
     from cabra_models.recipes import ABLATIONS
-    from cabra_models.shipped import ABLATIONS_DIR, STUDENT_DIR, ablation_names, shipped_info
+    from cabra_models.shipped import ABLATIONS_DIR, DATA_DIR, STUDENT_DIR, ablation_names, shipped_info
     from cabra_models.tasks import FULL_TASKS
+    from cabra_models.transfer import TRANSFER_FILE, load_transfer, summarise
 
     rows = {"shipped (no DIAYN)": shipped_info(STUDENT_DIR)}
     rows.update({name: shipped_info(ABLATIONS_DIR / name) for name in ablation_names()})
-    print(f"{'student':<20} " + " ".join(f"{t:>14}" for t in FULL_TASKS) + f" {'mean':>8} {'worst':>8}")
+    transfer: dict[str, dict] = {}
+    for path, rename in ((TRANSFER_FILE, {"student": "shipped (no DIAYN)", "teacher": "teacher"}),
+                         (DATA_DIR / "transfer" / "ablations.nc", {})):
+        if path.exists():
+            for (target, variant), entry in summarise(load_transfer(path)).items():
+                if variant == "soft":
+                    for net, (mean, _) in ((k, v) for k, v in entry["final"].items() if k != "ratio"):
+                        transfer.setdefault(rename.get(net, net), {})[target] = mean
+    head = " ".join(f"{t:>14}" for t in FULL_TASKS)
+    print(f"{'student':<20} {head} {'mean':>8} {'worst':>8}   {'two-petal':>9} {'butterfly':>9}")
+    cell = lambda name, t: f"{transfer[name][t]:>9.4f}" if t in transfer.get(name, {}) else f"{'-':>9}"  # noqa: E731
     for name, info in rows.items():
         ev = info["evaluation"]
         print(f"{name:<20} " + " ".join(f"{ev['tasks'][t]['hand_l1']:>14.4f}" for t in FULL_TASKS)
-              + f" {ev['mean']:>8.4f} {ev['worst']:>8.4f}")
+              + f" {ev['mean']:>8.4f} {ev['worst']:>8.4f}   {cell(name, 'two_petal')} {cell(name, 'butterfly')}")
+    if "teacher" in transfer:
+        print(f"{'teacher':<20} {'':>{len(head)}} {'':>8} {'':>8}   {cell('teacher', 'two_petal')} "
+              f"{cell('teacher', 'butterfly')}")
+    print("held-out hand L1 (m) to the teacher, 32 test directions x 3 delays; transfer: soft policy, final "
+          "hand L1 (m), mean of 5 initialisation seeds; '-': not run")
     missing = sorted(set(ABLATIONS) - set(ablation_names()))
     if missing:
         print(f"not shipped yet: {', '.join(missing)} (python -m cabra_models sweep --recipes {' '.join(missing)} ...)")

@@ -41,10 +41,17 @@ from typing import Any, Callable, Iterable, Sequence
 
 from cabra_models.checkpoint import atomic_write_json
 
-__all__ = ["Job", "SweepReport", "config_hash", "demo_job", "gather", "run_job", "run_sweep",
+__all__ = ["WORKER_CONFIG", "Job", "SweepReport", "config_hash", "demo_job", "gather", "run_job", "run_sweep",
            "train_student_job"]
 
 log = logging.getLogger(__name__)
+
+#: dask settings for the local cluster's workers. The statistical profiler samples every thread's
+#: stack 100 times a second and takes the GIL to do it; beside a second busy worker on the other
+#: core each sample can stall the job's thread for a scheduler slice (two student trainings ran at
+#: 4.3 s per iteration on dask's defaults, 2.4 s as plain processes; ``python -m cabra_models.bench
+#: sweep`` measures it). Our jobs are long and single-threaded: nothing to profile.
+WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
 
 
 def config_hash(config: dict) -> str:
@@ -174,10 +181,12 @@ def run_sweep(jobs: Sequence[Job], root: str | Path, *, engine: str | None = "lo
     elif client is not None:
         _run_on(client, jobs, root, record)
     elif engine == "local":
+        import dask
         from distributed import Client, LocalCluster
 
-        with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                          silence_logs=logging.ERROR) as cluster, Client(cluster) as local:
+        with dask.config.set(WORKER_CONFIG), \
+                LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                             silence_logs=logging.ERROR) as cluster, Client(cluster) as local:
             _run_on(local, jobs, root, record)
     else:
         raise ValueError(f'engine must be "local" or None, got {engine!r}')

@@ -40,7 +40,17 @@ def test_float16_ship_records_both_evaluations_and_loads_as_float32(run, tmp_pat
         load_ablation("other", tmp_path / "ablations")
 
 
-@pytest.mark.parametrize("folder", ["teacher", "student", "ablations/diayn"])
+def _shipped_folders() -> list[str]:
+    from cabra_models.shipped import DATA_DIR
+
+    return sorted(p.parent.relative_to(DATA_DIR).as_posix() for p in DATA_DIR.glob("**/manifest.json"))
+
+
+def test_every_model_is_found():
+    assert {"teacher", "student", "ablations/diayn"} <= set(_shipped_folders())
+
+
+@pytest.mark.parametrize("folder", _shipped_folders())
 def test_shipped_model_cards_are_what_the_folders_generate(folder):
     """The cards are written from the folders' own files; one that drifted would differ here."""
     from cabra_models.model_card import model_card

@@ -77,3 +77,23 @@ def test_cli_sweep_refuses_unknown_recipes_and_prints_the_ablation_table(tmp_pat
     assert main(["-q", "ablations"]) == 0
     out = capsys.readouterr().out
     assert "shipped (no DIAYN)" in out and "0.0035" in out
+
+
+def worker_settings_job(config: dict, seed: int, folder) -> dict:
+    """A job that reports the dask settings of the worker it runs on."""
+    import dask
+
+    return {"profile": dask.config.get("distributed.worker.profile.enabled")}
+
+
+def test_local_cluster_workers_run_without_the_profiler(tmp_path):
+    """The profiler stalls a job's thread for the GIL (``cabra_models.bench sweep`` measures it)."""
+    import dask
+
+    from cabra_models.sweep import WORKER_CONFIG
+
+    assert dask.config.get("distributed.worker.profile.enabled") is True  # dask's default, here
+    job = Job("settings", "tests.test_sweep:worker_settings_job", {}, 0)
+    report = run_sweep([job], tmp_path, engine="local", n_workers=1, progress=False)
+    assert report.finished[job.key] == {"profile": WORKER_CONFIG["distributed.worker.profile.enabled"]} == \
+        {"profile": False}
