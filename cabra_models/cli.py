@@ -150,6 +150,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--dest", type=Path, default=DATA_DIR / "student")
     p.add_argument("--half", action="store_true",
                    help="float16 weights, unless that moves a task's held-out hand L1 by more than 1e-4 m")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads for the evaluations (default 1: torch's default of all cores made two "
+                        "ship commands side by side oversubscribe the cores)")
     p.add_argument("--no-snapshots", action="store_true",
                    help="leave the run's weight snapshots out (extra seeds and ablations: their Figure 4 "
                         "quantities are in the history)")
@@ -418,7 +421,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "ship-student":
         from cabra_models.shipped import ship_student
 
-        print(ship_student(args.checkpoint, args.dest, half=args.half, snapshots=not args.no_snapshots))
+        from cabra_models.runtime import torch_settings
+
+        with torch_settings(threads=args.threads):  # two ship commands side by side must not oversubscribe
+            print(ship_student(args.checkpoint, args.dest, half=args.half, snapshots=not args.no_snapshots))
         return 0
     if args.command == "sweep":
         return _sweep(parser, args)
