@@ -223,8 +223,8 @@ def test_numbers_report_puts_ours_beside_the_paper(tmp_path):
     md, js = numbers.write_report(rows, tmp_path)
     text = md.read_text()
     assert "| fig1 | fig1_x |" in text and "| — |" in text
-    assert "\\|dlambda\\|" in text  # a pipe inside a cell is escaped: 8 columns every row
-    assert all(line.replace("\\|", "").count("|") == 9 for line in text.splitlines()
+    assert "\\|dlambda\\|" in text  # a pipe inside a cell is escaped: 9 columns every row
+    assert all(line.replace("\\|", "").count("|") == 10 for line in text.splitlines()
                if line.startswith("| "))
     assert json.loads(js.read_text()) == rows
     with pytest.raises(ValueError, match="paper_id"):
