@@ -266,8 +266,12 @@ def with_seed_curves(data: xr.Dataset, seeds: dict[int, Path]) -> xr.Dataset:
         for name, rows in curves.items():
             rows.append([h[name][at[int(i)]] if int(i) in at else np.nan for i in its])
     shape = (len(seeds), len(its))
-    return data.assign({f"seed_{name}": (("train_seed", "iteration"), np.asarray(rows, dtype=float).reshape(shape))
-                        for name, rows in curves.items()}).assign_coords(train_seed=list(seeds))
+    from cabra_models.shipped import STUDENT_DIR
+
+    out = data.assign({f"seed_{name}": (("train_seed", "iteration"), np.asarray(rows, dtype=float).reshape(shape))
+                       for name, rows in curves.items()}).assign_coords(train_seed=list(seeds))
+    out.attrs["shipped_train_seeds"] = json.dumps([s for s, f in seeds.items() if Path(f) == STUDENT_DIR])
+    return out
 
 
 # ---------------------------------------------------------------- panels
@@ -318,10 +322,11 @@ def panel_ranks(ax: Axes, data: xr.Dataset) -> None:
                 mec=colors[kind], mew=0.8)
         ax.axhline(paper[kind], color=colors[kind], ls="--", lw=0.7)
         if "seed_rank_core" in data and data.sizes["train_seed"] > 1:  # the other training seeds
+            shipped = json.loads(data.attrs.get("shipped_train_seeds", "[]"))
             for s in data["train_seed"].values:
-                curve = data[f"seed_rank_{kind}"].sel(train_seed=s).values
-                if not np.allclose(curve, m, equal_nan=True):
-                    ax.plot(it, curve, color=colors[kind], lw=0.6, ls=":")
+                if int(s) not in shipped:  # the shipped student is the solid line
+                    ax.plot(it, data[f"seed_rank_{kind}"].sel(train_seed=s).values, color=colors[kind], lw=0.6,
+                            ls=":")
     if "seed_rank_core" in data and data.sizes["train_seed"] > 1:
         ax.plot([], [], ls=":", color="0.3", lw=0.6, label="other training seeds")
     ax.plot([], [], ls="none", marker="o", mfc="none", mec="0.3", label="recomputed from weights")

@@ -109,15 +109,21 @@ def _figure_numbers(figure: str, folder: Path, cache_dir: Path | None, refresh: 
     return {n.id: float(n.value) for n in mod.numbers(data)}
 
 
-def _transfer_numbers(seed: int, shipped_seed: int) -> dict[str, float]:
-    """The soft transfer numbers (Figures 6 and S1) of one training seed; {} if it was not run."""
+def _transfer_summaries() -> tuple[dict, dict | None]:
+    """The shipped transfer results' summary and the extra seeds' (``None`` if not run)."""
     from cabra_models.transfer import TRANSFER_FILE, load_transfer, summarise
 
     shipped = summarise(load_transfer(require(TRANSFER_FILE, "python -m cabra_models transfer")))
+    return shipped, summarise(load_transfer(SEED_TRANSFER_FILE)) if SEED_TRANSFER_FILE.exists() else None
+
+
+def _transfer_numbers(seed: int, shipped_seed: int, summaries: tuple[dict, dict | None] | None = None) -> dict[str, float]:
+    """The soft transfer numbers (Figures 6 and S1) of one training seed; {} if it was not run."""
+    shipped, seeds = summaries or _transfer_summaries()
     if seed == shipped_seed:
         source, net = shipped, "student"
-    elif SEED_TRANSFER_FILE.exists():
-        source, net = summarise(load_transfer(SEED_TRANSFER_FILE)), f"seed{seed}"
+    elif seeds is not None:
+        source, net = seeds, f"seed{seed}"
     else:
         return {}
     out = {}
@@ -147,12 +153,13 @@ def seed_values(seeds: dict[int, Path], cache_dir: Path | None = CACHE_DIR, refr
     shipped_seed = int(shipped_info(STUDENT_DIR)["train_config"]["seed"])
     ids = [h.id for h in HEADLINES] + [h.teacher_id for h in HEADLINES if h.teacher_id]
     value = np.full((len(ids), len(seeds)), np.nan)
+    summaries = _transfer_summaries()  # read once for all seeds
     for j, (seed, folder) in enumerate(seeds.items()):
         found: dict[str, float] = {}
         for figure in _MODULES:
             log.info("seeds: Figure %s numbers of training seed %d", figure[3:], seed)
             found.update(_figure_numbers(figure, Path(folder), cache_dir, refresh))
-        found.update(_transfer_numbers(seed, shipped_seed))
+        found.update(_transfer_numbers(seed, shipped_seed, summaries))
         value[:, j] = [found.get(i, np.nan) for i in ids]
     return xr.Dataset({"value": (("number", "seed"), value)},
                       coords={"number": ids, "seed": list(seeds),
