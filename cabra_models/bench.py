@@ -303,11 +303,18 @@ def bench_sweep(iterations: int = 8) -> dict[str, float]:
             raise RuntimeError(report.summary())
         return statistics.mean(r["seconds_per_iteration"] for r in report.finished.values())
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as cluster, Client(cluster) as c:
-        out["dask, default worker settings"] = on(c)
-    with dask.config.set(WORKER_CONFIG), LocalCluster(n_workers=2, threads_per_worker=1,
-                                                      dashboard_address=None) as cluster, Client(cluster) as c:
-        out["dask, the sweep's settings"] = on(c)
+    def on_cluster(settings: dict) -> float:
+        environ = dict(os.environ)  # the nanny writes its pre-spawn variables into ours, for good
+        try:
+            with dask.config.set(settings), LocalCluster(n_workers=2, threads_per_worker=1,
+                                                         dashboard_address=None) as cluster, Client(cluster) as c:
+                return on(c)
+        finally:
+            os.environ.clear()
+            os.environ.update(environ)
+
+    out["dask, default worker settings"] = on_cluster({})
+    out["dask, the sweep's settings"] = on_cluster(WORKER_CONFIG)
     return out
 
 

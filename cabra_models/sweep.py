@@ -46,12 +46,19 @@ __all__ = ["WORKER_CONFIG", "Job", "SweepReport", "config_hash", "demo_job", "ga
 
 log = logging.getLogger(__name__)
 
-#: dask settings for the local cluster's workers. The statistical profiler samples every thread's
-#: stack 100 times a second and takes the GIL to do it; beside a second busy worker on the other
-#: core each sample can stall the job's thread for a scheduler slice (two student trainings ran at
-#: 4.3 s per iteration on dask's defaults, 2.4 s as plain processes; ``python -m cabra_models.bench
-#: sweep`` measures it). Our jobs are long and single-threaded: nothing to profile.
-WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
+#: dask settings for the local cluster's workers. dask's nanny starts each worker with
+#: ``MALLOC_TRIM_THRESHOLD_=65536``, which makes glibc hand freed memory back to the system at
+#: every chance; a training allocates and frees its activations every iteration, so it pays for
+#: that again and again (two student jobs side by side: 2.68 s per iteration as plain processes,
+#: 3.24 s as plain processes with that variable set, 3.71-3.75 s as dask workers). We keep dask's
+#: one-thread BLAS settings and leave malloc alone. The statistical profiler (100 samples a second,
+#: each taking the GIL) is off too: our jobs are long and single-threaded, with nothing to profile.
+#: ``python -m cabra_models.bench sweep`` measures the engines side by side.
+WORKER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.nanny.pre-spawn-environ": {"OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1,
+                                            "OPENBLAS_NUM_THREADS": 1},
+}
 
 
 def config_hash(config: dict) -> str:

@@ -80,20 +80,24 @@ def test_cli_sweep_refuses_unknown_recipes_and_prints_the_ablation_table(tmp_pat
 
 
 def worker_settings_job(config: dict, seed: int, folder) -> dict:
-    """A job that reports the dask settings of the worker it runs on."""
+    """A job that reports the dask settings and malloc environment of the worker it runs on."""
+    import os
+
     import dask
 
-    return {"profile": dask.config.get("distributed.worker.profile.enabled")}
+    return {"profile": dask.config.get("distributed.worker.profile.enabled"),
+            "malloc_trim": os.environ.get("MALLOC_TRIM_THRESHOLD_"),
+            "omp_threads": os.environ.get("OMP_NUM_THREADS")}
 
 
-def test_local_cluster_workers_run_without_the_profiler(tmp_path):
-    """The profiler stalls a job's thread for the GIL (``cabra_models.bench sweep`` measures it)."""
+def test_local_cluster_workers_run_without_the_profiler_or_malloc_trimming(tmp_path):
+    """dask's worker defaults slowed two side-by-side trainings 1.4x (``cabra_models.bench sweep``):
+    the profiler takes the GIL 100 times a second, and the nanny's ``MALLOC_TRIM_THRESHOLD_``
+    returns freed activations to the system every iteration. Our workers start with neither."""
     import dask
 
-    from cabra_models.sweep import WORKER_CONFIG
-
-    assert dask.config.get("distributed.worker.profile.enabled") is True  # dask's default, here
+    assert dask.config.get("distributed.worker.profile.enabled") is True  # dask's defaults, here
+    assert "MALLOC_TRIM_THRESHOLD_" in dask.config.get("distributed.nanny.pre-spawn-environ")
     job = Job("settings", "tests.test_sweep:worker_settings_job", {}, 0)
     report = run_sweep([job], tmp_path, engine="local", n_workers=1, progress=False)
-    assert report.finished[job.key] == {"profile": WORKER_CONFIG["distributed.worker.profile.enabled"]} == \
-        {"profile": False}
+    assert report.finished[job.key] == {"profile": False, "malloc_trim": None, "omp_threads": "1"}
