@@ -219,6 +219,8 @@ def _raise_non_finite(count: int) -> None:
 
 
 class _Step(torch.autograd.Function):
+    # The kernels read strided arrays, so the excitations of a closed loop (a column of a
+    # (batch, time, 6) tensor, usually) are not copied: one copy per step was 15% of the step.
     @staticmethod
     def forward(ctx, state, u, params):
         S, U = state.detach().numpy(), u.detach().numpy()
@@ -233,10 +235,10 @@ class _Step(torch.autograd.Function):
     @staticmethod
     def backward(ctx, g):
         state, u = ctx.saved_tensors
-        S = state.detach().numpy()
+        S, U = state.detach().numpy(), u.detach().numpy()
         gS = np.empty_like(S)
-        gu = np.empty_like(S, shape=u.shape)
-        step_batch_backward(S, u.detach().numpy(), np.ascontiguousarray(g.numpy()), gS, gu, ctx.params)
+        gu = np.empty(U.shape, dtype=S.dtype)
+        step_batch_backward(S, U, g.numpy(), gS, gu, ctx.params)
         return torch.from_numpy(gS), torch.from_numpy(gu), None
 
 
@@ -363,7 +365,7 @@ class Arm:
         Differentiable with respect to both. Non-finite excitations raise ``ValueError``.
         """
         self._check(state, u, time_axis=False)
-        return _Step.apply(state.contiguous(), u.contiguous(), self.packed_params)
+        return _Step.apply(state, u, self.packed_params)
 
     def rollout(self, state: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """Open-loop rollout: excitations ``u`` (batch, time, 6) -> states (batch, time, STATE_SIZE).

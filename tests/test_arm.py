@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from cabra_models.arm import START_POSTURE, STATE_LAYOUT, Arm, ArmParams, fingertip, to_mjcf
+from cabra_models.arm import START_POSTURE, STATE_LAYOUT, STATE_SIZE, Arm, ArmParams, fingertip, to_mjcf
 
 mn = pytest.importorskip("motornet", reason="motornet is the reference: pip install -e .[test]")
 
@@ -122,6 +122,28 @@ def test_step_equals_rollout_and_gradients_reach_the_start_state():
     g2 = torch.autograd.grad((stepped * w).sum(), (s0, u))
     for a, b in zip(g1, g2):
         torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-14)
+
+
+def test_step_reads_strided_states_and_excitations_in_place():
+    """A closed loop hands the arm columns of (batch, time, ...) tensors; the kernels read them
+    without a copy, to the same states and gradients."""
+    arm = Arm()
+    gen = torch.Generator().manual_seed(6)
+    states = arm.rollout(arm.reset(batch_size=3, dtype=torch.float64),
+                         torch.rand(3, 5, 6, generator=gen, dtype=torch.float64)).detach()
+    s_all = states.clone().requires_grad_(True)
+    u_all = torch.rand(3, 4, 6, generator=gen, dtype=torch.float64, requires_grad=True)
+    assert not s_all[:, 2].is_contiguous() and not u_all[:, 1].is_contiguous()
+    strided = arm.step(s_all[:, 2], u_all[:, 1])
+    s_c = states[:, 2].contiguous().requires_grad_(True)
+    u_c = u_all.detach()[:, 1].contiguous().requires_grad_(True)
+    dense = arm.step(s_c, u_c)
+    assert torch.equal(strided, dense)
+    w = torch.randn(3, STATE_SIZE, generator=gen, dtype=torch.float64)
+    g_s, g_u = torch.autograd.grad((strided * w).sum(), (s_all, u_all))
+    g_s_c, g_u_c = torch.autograd.grad((dense * w).sum(), (s_c, u_c))
+    assert torch.equal(g_s[:, 2], g_s_c) and torch.equal(g_u[:, 1], g_u_c)
+    assert g_u_c.abs().sum() > 0 and g_s[:, [0, 1, 3, 4]].abs().sum() == 0
 
 
 def test_gradcheck_one_step_float64():
