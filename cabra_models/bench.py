@@ -40,6 +40,41 @@ from cabra_models.arm import STATE_LAYOUT, START_POSTURE, Arm
 from cabra_models.runtime import seeded, torch_settings
 
 
+#: the throughput goals (issue #19), checked by each benchmark's report: (what, bound, unit). They
+#: were set from timings on a 2-core machine with bfloat16 matrix units, where the student's
+#: after-the-loop gradient products run in bfloat16; without them (see :func:`machine`) the same
+#: code is about twice as slow, so read a miss there against the same machine's earlier timings.
+GOALS = {
+    "plant": ("per-step closed loop, fwd+bwd, vs motornet", 50.0, "x faster, at least"),
+    "teacher": ("teacher iteration, fused, 385 steps, 1 thread", 0.100, "s, at most"),
+    "student": ("student iteration, fused, paper's size", 0.500, "s, at most"),
+}
+
+
+def machine() -> str:
+    """One line on what the timings ran on: CPU model, cores, bfloat16 matmul support, load."""
+    import platform
+
+    from cabra_models._kernels.student_decoder import bf16_matmul_supported
+
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), model)
+    except OSError:
+        pass
+    return (f"machine: {model}, {os.cpu_count()} cores, bfloat16 matmul "
+            f"{'native' if bf16_matmul_supported() else 'not native'}, load average {os.getloadavg()[0]:.2f}, "
+            f"torch {torch.__version__}")
+
+
+def _goal_line(name: str, value: float) -> str:
+    what, bound, unit = GOALS[name]
+    met = value >= bound if unit.startswith("x") else value <= bound
+    shown = f"{value:.1f}x" if unit.startswith("x") else f"{value:.3f} s"
+    return f"  goal: {what} {bound:g} {unit}: {shown}, {'met' if met else 'not met'}"
+
+
 def _confined(flush_denormal: bool | None = None):
     """Run a benchmark under its ``threads`` argument (and denormal flushing), restored afterwards."""
     def wrap(fn):
@@ -208,6 +243,7 @@ def _report_teacher(res: dict[str, tuple[float, float]], batch: int, threads: in
     print(f"    optimizer (clip + Adam)              {res['optimizer'][0] * 1e3:8.1f} ms")
     eager = res["eager_fwd_bwd"][0] + res["optimizer"][0]
     print(f"  plain-torch reference, whole iteration {eager * 1e3:8.1f} ms   ({eager / fused:.2f}x the fused path)")
+    print(_goal_line("teacher", fused))
 
 
 def _report_plant(res: dict[str, tuple[float, float]], batch: int, steps: int, threads: int) -> None:
@@ -228,6 +264,8 @@ def _report_plant(res: dict[str, tuple[float, float]], batch: int, steps: int, t
         best, median = res[key]
         ratio = f"   {base[0] / best:7.1f}x faster than motornet" if base else ""
         print(f"  {label:<42} {best * 1e3:9.2f} ms ({median * 1e3:.2f}){ratio}")
+    if ref is not None:
+        print(_goal_line("plant", ref[0] / res["ours_steps_fwd_bwd"][0]))
 
 
 @_confined(flush_denormal=True)  # as training does
@@ -340,6 +378,7 @@ def main(argv: list[str] | None = None) -> None:
     p = sub.add_parser("sweep", help="two student jobs side by side: plain processes against dask")
     p.add_argument("--iterations", type=int, default=8)
     args = parser.parse_args(argv)
+    print(machine())
     load = os.getloadavg()[0]
     if load > 0.5:
         print(f"warning: load average {load:.2f}: other processes share the cores, timings are unreliable")
@@ -354,6 +393,8 @@ def main(argv: list[str] | None = None) -> None:
             print(f"  {impl:9s} decoder: best {res[impl][0]:.3f} s, median {res[impl][1]:.3f} s")
         print(f"  fused / reference: {res['reference'][0] / res['fused'][0]:.2f}x faster (best of {args.repeats})")
         print("  fused iteration, median parts: " + ", ".join(f"{k} {v:.3f} s" for k, v in res["parts"].items()))
+        if not args.no_adapters and (args.batch, args.steps) == (32, 300):
+            print(_goal_line("student", res["fused"][0]))
     elif args.what == "sweep":
         res = bench_sweep(args.iterations)
         base = res["plain processes"]

@@ -1,0 +1,19 @@
+"""cabra_models.bench: the goal checks and the machine line (nothing is timed here)."""
+from __future__ import annotations
+
+import os
+
+from cabra_models import bench
+
+
+def test_goal_lines_say_met_only_on_the_right_side_of_each_bound():
+    assert bench._goal_line("plant", 50.0).endswith("50.0x, met")
+    assert bench._goal_line("plant", 40.9).endswith("40.9x, not met")
+    assert bench._goal_line("teacher", 0.099).endswith("0.099 s, met")
+    assert bench._goal_line("teacher", 0.181).endswith("0.181 s, not met")
+    assert bench._goal_line("student", 0.51).endswith("not met")
+
+
+def test_machine_line_names_cores_bfloat16_and_load():
+    line = bench.machine()
+    assert f"{os.cpu_count()} cores" in line and "bfloat16 matmul" in line and "load average" in line
