@@ -9,14 +9,18 @@ The ablations (paper Figures S2, S3; ``FIGURES.md`` defines the S3 ones):
 - ``diayn``: the DIAYN loss on at the paper's weight (the shipped student is the paper's "No DIAYN");
 - ``no-diayn-no-exc``: no DIAYN and no excitation loss;
 - ``one-adapter``: K = 1, one code for both segments (no phase mask, no DIAYN, no KL_z);
-- ``no-adapters``: no adapter bank; the decoder loss may train the recurrence.
+- ``no-adapters``: no adapter bank; the decoder loss may train the recurrence;
+- ``diayn-long``: ``diayn`` on a longer schedule (4,000 iterations: the same 800 at 1e-3, then a
+  slower cosine to 1e-4), to see whether DIAYN's tracking reaches 1e-2 m with more training.
 
 Example
 -------
 >>> sorted(ABLATIONS)
-['diayn', 'no-adapters', 'no-diayn-no-exc', 'one-adapter']
+['diayn', 'diayn-long', 'no-adapters', 'no-diayn-no-exc', 'one-adapter']
 >>> recipe("no-adapters")["model"]["use_adapters"], recipe("shipped")["model"]["diayn"]
 (False, 0.0)
+>>> recipe("diayn-long")["train"]["iterations"], recipe("diayn")["train"]["iterations"]
+(4000, 1800)
 >>> [j.seed for j in jobs(["shipped"], seeds=[1, 2])]
 [1, 2]
 """
@@ -27,7 +31,7 @@ import json
 from cabra_models.shipped import STUDENT_DIR
 from cabra_models.sweep import Job
 
-__all__ = ["ABLATIONS", "jobs", "recipe", "shipped_recipe"]
+__all__ = ["ABLATIONS", "SCHEDULES", "jobs", "recipe", "shipped_recipe"]
 
 #: model-config changes from the shipped student's recipe
 ABLATIONS: dict[str, dict] = {
@@ -35,6 +39,12 @@ ABLATIONS: dict[str, dict] = {
     "no-diayn-no-exc": {"diayn": 0.0, "excitation": 0.0},
     "one-adapter": {"n_codes": 1, "phase_split": False, "diayn": 0.0, "beta_z": 0.0, "entropy_z": 0.0},
     "no-adapters": {"use_adapters": False, "detach_recurrence": False},
+    "diayn-long": {"diayn": 1.0},
+}
+
+#: schedule changes (training-config fields) of the recipes that train longer or otherwise
+SCHEDULES: dict[str, dict] = {
+    "diayn-long": {"iterations": 4000},
 }
 
 
@@ -55,7 +65,7 @@ def recipe(name: str) -> dict:
         return base
     if name not in ABLATIONS:
         raise KeyError(f"unknown recipe {name!r}; expected 'shipped' or one of {sorted(ABLATIONS)}")
-    return {"model": {**base["model"], **ABLATIONS[name]}, "train": base["train"]}
+    return {"model": {**base["model"], **ABLATIONS[name]}, "train": {**base["train"], **SCHEDULES.get(name, {})}}
 
 
 def jobs(names, seeds=(0,)) -> list[Job]:
