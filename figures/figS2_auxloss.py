@@ -171,6 +171,13 @@ def numbers(data: S2Data) -> list[Number]:
                               note=f"the paper's '{paper_name}'; mean over {n_seeds} seeds, std {s[f'{net}_final_std']:.4f}"))
             out.append(Number(f"figS2_{tag}_{net}_teacher_ratio", NAME, f"{target}: teacher / {label}, final hand L1",
                               teacher / s[f"{net}_final"], "ratio", note="paper: all three well below the teacher"))
+            # how the policy mixes its codes (Figure 6's descriptors), over the movement
+            out.append(Number(f"figS2_{tag}_{net}_entropy_within", NAME,
+                              f"{target}, {label}: policy entropy away from segment joins",
+                              s[f"{net}_entropy_within"], "nats", note="max ln 10 = 2.30; mean over seeds"))
+            out.append(Number(f"figS2_{tag}_{net}_dominant_fraction", NAME,
+                              f"{target}, {label}: movement steps on which one code holds >= 0.5 of the weight",
+                              s[f"{net}_dominant_fraction"], "fraction"))
     return out
 
 
