@@ -64,8 +64,18 @@ def machine() -> str:
     except OSError:
         pass
     return (f"machine: {model}, {os.cpu_count()} cores, bfloat16 matmul "
-            f"{'native' if bf16_matmul_supported() else 'not native'}, load average {os.getloadavg()[0]:.2f}, "
-            f"torch {torch.__version__}")
+            f"{'native' if bf16_matmul_supported() else 'not native'}, float32 matmul {matmul_rate():.0f} GMAC/s "
+            f"at one thread, load average {os.getloadavg()[0]:.2f}, torch {torch.__version__}")
+
+
+def matmul_rate(m: int = 9600, k: int = 256, n: int = 1024, repeats: int = 5) -> float:
+    """float32 GMAC per second of one (m, k) @ (k, n) product at one thread (the student's
+    after-the-loop shape: all B L rows at once), best of ``repeats``: the machine's arithmetic
+    floor against which an iteration's time can be read."""
+    with torch_settings(threads=1):
+        a, b = torch.randn(m, k), torch.randn(k, n)
+        best = _best_of(lambda: a @ b, repeats)[0]
+    return m * k * n / best / 1e9
 
 
 def _goal_line(name: str, value: float) -> str:
@@ -88,7 +98,7 @@ def _confined(flush_denormal: bool | None = None):
     return wrap
 
 
-def _best_of(fn, repeats: int) -> float:
+def _best_of(fn, repeats: int) -> tuple[float, float]:
     fn()  # warm-up (compilation, allocator)
     times = []
     for _ in range(repeats):

@@ -17,3 +17,8 @@ def test_goal_lines_say_met_only_on_the_right_side_of_each_bound():
 def test_machine_line_names_cores_bfloat16_and_load():
     line = bench.machine()
     assert f"{os.cpu_count()} cores" in line and "bfloat16 matmul" in line and "load average" in line
+    assert "GMAC/s at one thread" in line
+
+
+def test_matmul_rate_is_a_positive_rate_of_the_shape_given():
+    assert bench.matmul_rate(64, 32, 16, repeats=1) > 0
