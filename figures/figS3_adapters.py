@@ -107,7 +107,7 @@ def panel_curves(ax: Axes, data: S3Data) -> None:
     ax.set_yscale("log")
     ax.set_xlabel("training iteration")
     ax.set_ylabel("held-out hand L1, mean of tasks (m)")
-    ax.legend(loc="upper right", fontsize=5)
+    ax.legend(loc="upper right", ncol=2, fontsize=5)  # two columns stay above the curves near 0.05 m
     if data.missing:
         ax.text(0.02, 0.02, "not shipped yet: " + ", ".join(LABELS[n] for n in data.missing),
                 transform=ax.transAxes, fontsize=5, color="tab:red", va="bottom")
