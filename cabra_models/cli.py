@@ -474,11 +474,17 @@ def _print_ablations() -> None:
         ev = info["evaluation"]
         print(f"{name:<20} " + " ".join(f"{ev['tasks'][t]['hand_l1']:>14.4f}" for t in FULL_TASKS)
               + f" {ev['mean']:>8.4f} {ev['worst']:>8.4f}   {cell(name, 'two_petal')} {cell(name, 'butterfly')}")
+    from cabra_models.evaluate import shipped_task_blind_floor
+
+    floor = shipped_task_blind_floor()["tasks"]
+    print(f"{'task-blind floor':<20} " + " ".join(f"{floor[t]:>14.4f}" for t in FULL_TASKS)
+          + f" {sum(floor.values()) / len(floor):>8.4f} {max(floor.values()):>8.4f}")
     if "teacher" in transfer:
         print(f"{'teacher':<20} {'':>{len(head)}} {'':>8} {'':>8}   {cell('teacher', 'two_petal')} "
               f"{cell('teacher', 'butterfly')}")
     print("held-out hand L1 (m) to the teacher, 32 test directions x 3 delays; transfer: soft policy, final "
-          "hand L1 (m), mean of 5 initialisation seeds; '-': not run")
+          "hand L1 (m), mean of 5 initialisation seeds; '-': not run; task-blind floor: the best movement that "
+          "ignores the task (the decoder never reads the rule)")
     missing = sorted(set(ABLATIONS) - set(ablation_names()))
     if missing:
         print(f"not shipped yet: {', '.join(missing)} (python -m cabra_models sweep --recipes {' '.join(missing)} ...)")

@@ -27,8 +27,8 @@ from cabra_models.student import Student
 from cabra_models.tasks import FULL_TASKS, TASK_NAMES, eval_batches
 from cabra_models.teacher import Teacher
 
-__all__ = ["EXT", "RET", "adapter_ranks", "evaluate_student", "evaluate_teacher", "forced_codes",
-           "rollout_ranks", "summarise_teacher"]
+__all__ = ["EXT", "RET", "adapter_ranks", "evaluate_student", "evaluate_teacher", "forced_codes", "rollout_ranks",
+           "shipped_task_blind_floor", "summarise_teacher", "task_blind_floor"]
 
 EXT, RET = "ext", "ret"  # dimension names of the forced-code table
 
@@ -128,6 +128,52 @@ def evaluate_student(student: Student, demos: Mapping, *, record: bool = False) 
     if record:
         out["rollouts"] = rollouts
     return out
+
+
+def task_blind_floor(demos: Mapping) -> dict:
+    """The held-out hand L1 of the best movement that ignores the task: for each (direction,
+    delay) the per-sample median over the tasks of the teacher's hand paths (the L1-optimal common
+    path), scored against each task as :func:`evaluate_student` scores a student.
+
+    The student's decoder reads the cues (speed, go, visual target) and never the rule, so a
+    student whose codes cannot tell the tasks apart (K = 1, no adapters) can at best make one
+    movement per target: this is its floor. ``demos`` maps (task, delay) to
+    :class:`~cabra_models.rollout.Demonstrations` over the same directions for every task.
+    Returns ``tasks`` (task -> hand L1, m), ``mean`` and ``worst``.
+
+    Example
+    -------
+    >>> from types import SimpleNamespace
+    >>> demo = lambda y: SimpleNamespace(hand=torch.full((1, 3, 2), y))  # only .hand is read
+    >>> floor = task_blind_floor({("A", 25): demo(0.0), ("B", 25): demo(0.0), ("C", 25): demo(0.3)})
+    >>> {t: round(v, 3) for t, v in floor["tasks"].items()}, round(floor["worst"], 3)
+    ({'A': 0.0, 'B': 0.0, 'C': 0.6}, 0.6)
+    """
+    tasks = list(dict.fromkeys(task for task, _ in demos))
+    delays = sorted({delay for _, delay in demos})
+    err: dict[str, list] = {t: [] for t in tasks}
+    for delay in delays:
+        missing = [t for t in tasks if (t, delay) not in demos]
+        if missing:
+            raise ValueError(f"task_blind_floor needs every task at every delay; delay {delay} lacks {missing}")
+        hands = torch.stack([demos[t, delay].hand for t in tasks])  # (tasks, B, L + 1, 2)
+        common = hands.median(0).values
+        for t, h in zip(tasks, hands):
+            err[t].append((h - common).abs().sum(-1).mean(-1))
+    per_task = {t: float(torch.cat(v).mean()) for t, v in err.items()}
+    return {"tasks": per_task, "mean": float(np.mean(list(per_task.values()))), "worst": max(per_task.values())}
+
+
+def shipped_task_blind_floor() -> dict:
+    """:func:`task_blind_floor` on the shipped teacher's held-out demonstrations, the students'
+    held-out set (32 test directions x 3 delays, noise off, seed 1; about 4 s)."""
+    from cabra_models.rollout import record_demonstrations
+    from cabra_models.shipped import load_teacher
+    from cabra_models.tasks import DELAYS, direction_grid
+
+    demos = record_demonstrations(load_teacher(), tasks=FULL_TASKS, delays=DELAYS, directions=direction_grid("test"),
+                                  noise=False, seed=1)
+    return task_blind_floor(demos)
 
 
 @torch.no_grad()

@@ -67,10 +67,13 @@ class S3Data:
     curve: dict[str, np.ndarray]
     final: dict[str, dict[str, float]]
     missing: dict[str, str] = field(default_factory=dict)
+    #: per task, the held-out L1 of the best task-blind movement (cabra_models.evaluate.task_blind_floor)
+    floor: dict[str, float] = field(default_factory=dict)
 
 
 def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False) -> S3Data:
     """Every shipped configuration's history and final evaluation (small JSON files: no cache)."""
+    from cabra_models.evaluate import shipped_task_blind_floor
     from cabra_models.recipes import ABLATIONS
     from cabra_models.shipped import ABLATIONS_DIR, STUDENT_DIR, ablation_names
     from cabra_models.tasks import FULL_TASKS
@@ -88,6 +91,7 @@ def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False) -> S3Data
         data.iterations[name] = np.array([e["iteration"] for e in history["eval"]])
         data.curve[name] = np.array([e["mean"] for e in history["eval"]])
         data.final[name] = {t: info["evaluation"]["tasks"][t]["hand_l1"] for t in FULL_TASKS}
+    data.floor = shipped_task_blind_floor()["tasks"]
     return data
 
 
@@ -128,6 +132,10 @@ def panel_final(ax: Axes, data: S3Data) -> None:
         ax.bar(x + (i - (len(names) - 1) / 2) * width, [data.final[name][t] for t in data.tasks], width,
                color="k" if name == "shipped" else colors[name], label=LABELS[name])
     ax.axhline(BAR, color="0.4", ls=":", lw=0.8)
+    if data.floor:
+        floor = ax.hlines([data.floor[t] for t in data.tasks], x - 0.45, x + 0.45, color="tab:red", lw=1.0,
+                          label="task-blind floor")
+        ax.legend(handles=[floor], loc="upper left", fontsize=5)  # the configurations' legend is in A
     ax.set_yscale("log")
     ax.set_xticks(x)
     ax.set_xticklabels([t.replace("Full", "") for t in data.tasks], rotation=30, fontsize=5)
@@ -163,6 +171,12 @@ def numbers(data: S3Data) -> list[Number]:
                           float(np.mean(vals)), "m", note="shipped weights; 32 test directions x 3 delays"))
         out.append(Number(f"figS3_{name}_heldout_worst", NAME, f"{LABELS[name]}: final held-out hand L1, worst task",
                           float(np.max(vals)), "m"))
+    if data.floor:
+        out.append(Number("figS3_task_blind_floor_mean", NAME,
+                          "held-out hand L1 of the best task-blind movement (per-target median of the five tasks' "
+                          "teacher paths), mean of tasks", float(np.mean(list(data.floor.values()))), "m",
+                          note="the floor of a student whose codes cannot tell the tasks apart: the decoder never "
+                               "reads the rule"))
     if all(n in data.final for n in S3_CONFIGS):
         failed = all(max(data.final[n].values()) > BAR for n in S3_CONFIGS)
         worst = {LABELS[n]: round(max(data.final[n].values()), 4) for n in S3_CONFIGS}
@@ -179,4 +193,5 @@ def _example() -> S3Data:
     curves = {"shipped": 0.04 * 0.7 ** np.arange(7), "one-adapter": 0.08 * 0.95 ** np.arange(7)}
     return S3Data(tasks, {k: its for k in curves}, curves,
                   {k: {t: float(v[-1]) * (1 + 0.1 * i) for i, t in enumerate(tasks)} for k, v in curves.items()},
-                  missing={"no-adapters": "python -m cabra_models sweep --recipes no-adapters ..."})
+                  missing={"no-adapters": "python -m cabra_models sweep --recipes no-adapters ..."},
+                  floor={t: 0.05 for t in tasks})

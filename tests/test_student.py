@@ -586,3 +586,22 @@ def test_long_resume_equals_uninterrupted_bit_for_bit(tmp_path, demos):
     strip = lambda rows: [{k: v for k, v in r.items() if k != "seconds"} for r in rows]  # noqa: E731
     assert strip(pa["history"]["train"]) == strip(pb["history"]["train"]) and len(pa["history"]["train"]) == 5
     assert pa["history"]["eval"] == pb["history"]["eval"]
+
+
+def test_task_blind_floor_is_no_worse_than_any_other_common_path():
+    """The floor's common path (per-sample median over tasks) minimises the summed L1 over the
+    tasks, so no other task-blind path (the mean, or any one task's own path) scores lower."""
+    from types import SimpleNamespace
+
+    from cabra_models.evaluate import task_blind_floor
+
+    gen = torch.Generator().manual_seed(0)
+    hands = torch.randn(5, 4, 7, 2, generator=gen)  # (task, trial, sample, xy)
+    demos = {(f"T{k}", 25): SimpleNamespace(hand=hands[k]) for k in range(5)}
+    floor = task_blind_floor(demos)
+    for common in [hands.mean(0)] + list(hands):
+        other = float(np.mean([(h - common).abs().sum(-1).mean(-1).mean() for h in hands]))
+        assert floor["mean"] <= other + 1e-12
+    assert floor["worst"] == max(floor["tasks"].values())
+    with pytest.raises(ValueError, match="every task at every delay"):
+        task_blind_floor({**demos, ("T0", 50): demos["T0", 25]})
