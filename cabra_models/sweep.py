@@ -273,6 +273,14 @@ def train_student_job(config: dict, seed: int, folder: Path) -> dict:
 
     train = StudentTrainConfig(**{**config.get("train", {}), "seed": seed})
     resume = (folder / "checkpoint.pt").exists()
+    if resume and not (folder / "demonstrations.pt").exists():
+        # a checkpoint kept without its 26 MB of demonstrations (committed to resume elsewhere): a
+        # sweep job's are the shipped teacher's, recorded again bit for bit from the schedule's seeds
+        from cabra_models.training.student import record_student_data, save_demonstrations
+
+        save_demonstrations(folder / "demonstrations.pt",
+                            record_student_data(load_teacher(), repeats=train.demo_repeats, noise=train.demo_noise,
+                                                seed=train.demo_seed))
     train_student(folder, None if resume else load_teacher(), StudentConfig(**config.get("model", {})), train,
                   resume=resume, progress=False)
     from cabra_models.evaluate import evaluate_student
