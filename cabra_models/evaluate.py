@@ -166,14 +166,11 @@ def task_blind_floor(demos: Mapping) -> dict:
 
 def shipped_task_blind_floor() -> dict:
     """:func:`task_blind_floor` on the shipped teacher's held-out demonstrations, the students'
-    held-out set (32 test directions x 3 delays, noise off, seed 1; about 4 s)."""
-    from cabra_models.rollout import record_demonstrations
+    held-out set (32 test directions x 3 delays, noise off; about 4 s)."""
     from cabra_models.shipped import load_teacher
-    from cabra_models.tasks import DELAYS, direction_grid
+    from cabra_models.training.student import record_heldout  # training imports this module
 
-    demos = record_demonstrations(load_teacher(), tasks=FULL_TASKS, delays=DELAYS, directions=direction_grid("test"),
-                                  noise=False, seed=1)
-    return task_blind_floor(demos)
+    return task_blind_floor(record_heldout(load_teacher()))
 
 
 @torch.no_grad()

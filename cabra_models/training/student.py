@@ -33,8 +33,8 @@ from cabra_models.student import Student, StudentBatch, StudentConfig
 from cabra_models.tasks import DELAYS, FULL_TASKS, direction_grid
 from cabra_models.training.loop import JobBase, TrainConfig, Trainer, iteration_seed, resumed_configs
 
-__all__ = ["StudentTrainConfig", "load_demonstrations", "load_student_checkpoint", "record_student_data",
-           "train_student"]
+__all__ = ["StudentTrainConfig", "load_demonstrations", "load_student_checkpoint", "record_heldout",
+           "record_student_data", "train_student"]
 
 KIND = "student"
 #: fields that student checkpoints written before the loops were one carried over from the teacher's
@@ -79,9 +79,14 @@ def record_student_data(teacher, *, repeats: int = 1, noise: bool = False, seed:
     (16, 32)
     """
     train = record_demonstrations(teacher, tasks=tasks, delays=delays, repeats=repeats, noise=noise, seed=seed)
-    heldout = record_demonstrations(teacher, tasks=tasks, delays=delays, directions=direction_grid("test"),
-                                    noise=False, seed=seed + 1)
-    return {"train": train, "heldout": heldout}
+    return {"train": train, "heldout": record_heldout(teacher, seed=seed, delays=delays, tasks=tasks)}
+
+
+def record_heldout(teacher, *, seed: int = 0, delays=DELAYS, tasks=FULL_TASKS) -> dict:
+    """The students' held-out demonstrations (32 test directions, every delay, noise off, seed
+    ``seed + 1``), as :func:`record_student_data` records them."""
+    return record_demonstrations(teacher, tasks=tasks, delays=delays, directions=direction_grid("test"),
+                                 noise=False, seed=seed + 1)
 
 
 def save_demonstrations(path: str | Path, data: Mapping[str, Mapping]) -> None:
