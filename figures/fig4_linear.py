@@ -296,7 +296,7 @@ def panel_hand_l1(ax: Axes, data: xr.Dataset) -> None:
     if "seed_mean_l1" in data and data.sizes["train_seed"] > 1:
         seeds = data["seed_mean_l1"].values
         ax.fill_between(it, np.nanmin(seeds, axis=0), np.nanmax(seeds, axis=0), color="0.5", alpha=0.3, lw=0,
-                        label=f"mean, range over {data.sizes['train_seed']} seeds")
+                        label=f"range, {data.sizes['train_seed']} seeds")
     ax.set_yscale("log")
     ax.set_xlabel("training iteration")
     ax.set_ylabel("held-out hand L1 (m)")
@@ -328,13 +328,17 @@ def panel_ranks(ax: Axes, data: xr.Dataset) -> None:
                     ax.plot(it, data[f"seed_rank_{kind}"].sel(train_seed=s).values, color=colors[kind], lw=0.6,
                             ls=":")
     if "seed_rank_core" in data and data.sizes["train_seed"] > 1:
-        ax.plot([], [], ls=":", color="0.3", lw=0.6, label="other training seeds")
-    ax.plot([], [], ls="none", marker="o", mfc="none", mec="0.3", label="recomputed from weights")
+        ax.plot([], [], ls=":", color="0.3", lw=0.6, label="other seeds")
+    ax.plot([], [], ls="none", marker="o", mfc="none", mec="0.3", label="end, from weights")
     ax.plot([], [], ls="--", color="0.3", lw=0.7, label="paper")
     ax.set_xlabel("training iteration")
     ax.set_ylabel("effective rank (95% var.)")
-    ax.set_ylim(0, None)
-    ax.legend(loc="center right", fontsize=5)
+    # headroom above the curves for a two-column legend, which would otherwise sit on the paper's
+    # dashed lines or the other seeds' dotted ones
+    drawn = [data[f"{pre}rank_{k}"].values.ravel() for k in KINDS for pre in ("", "seed_") if f"{pre}rank_{k}" in data]
+    top = max(float(np.nanmax(np.concatenate(drawn))), max(paper.values()))
+    ax.set_ylim(0, 1.5 * top)
+    ax.legend(loc="upper left", ncol=2, fontsize=5, handlelength=1.5, columnspacing=0.8)
 
 
 def panel_rank_variants(ax: Axes, data: xr.Dataset) -> None:
