@@ -101,3 +101,38 @@ def test_local_cluster_workers_run_without_the_profiler_or_malloc_trimming(tmp_p
     job = Job("settings", "tests.test_sweep:worker_settings_job", {}, 0)
     report = run_sweep([job], tmp_path, engine="local", n_workers=1, progress=False)
     assert report.finished[job.key] == {"profile": False, "malloc_trim": None, "omp_threads": "1"}
+
+
+def test_a_student_job_kept_without_its_demonstrations_records_them_again_and_resumes(tmp_path, monkeypatch):
+    """A sweep checkpoint can travel without its demonstrations (they are the shipped teacher's,
+    26 MB): the job records them again, bit for bit, and resumes where the checkpoint stopped."""
+    import dataclasses
+    import functools
+
+    import torch
+
+    import cabra_models.shipped
+    import cabra_models.training.student as student_training
+    from cabra_models.tasks import DELAYS, FULL_TASKS
+    from cabra_models.runtime import seeded
+    from cabra_models.student import StudentConfig
+    from cabra_models.sweep import train_student_job
+    from cabra_models.teacher import Teacher, TeacherConfig
+
+    with seeded(0):
+        teacher = Teacher(TeacherConfig(n_hidden=8))  # stands in for the shipped teacher
+    monkeypatch.setattr(cabra_models.shipped, "load_teacher", lambda *a, **k: teacher)
+    # two tasks at one delay keep the test short; the seeds and the rest of the recording are the job's
+    few = functools.partial(student_training.record_student_data, tasks=FULL_TASKS[:2], delays=DELAYS[:1])
+    monkeypatch.setattr(student_training, "record_student_data", few)
+    train = dict(iterations=2, batch_size=4, warm_iterations=1, eval_every=0, checkpoint_every=1, snapshot_every=0,
+                 demo_noise=True, demo_seed=3)  # noisy demonstrations: the recording depends on its seed
+    config = {"model": dataclasses.asdict(StudentConfig(n_hidden=16, n_codes=4)), "train": train}
+    train_student_job(config, 0, tmp_path)
+    demos = tmp_path / "demonstrations.pt"
+    recorded = demos.read_bytes()
+    demos.unlink()
+    result = train_student_job({**config, "train": {**train, "iterations": 3}}, 0, tmp_path)
+    assert demos.read_bytes() == recorded
+    payload = torch.load(tmp_path / "checkpoint.pt", weights_only=False, map_location="cpu")
+    assert payload["iteration"] == 3 and np.isfinite(result["mean"])
