@@ -113,10 +113,10 @@ def test_a_student_job_kept_without_its_demonstrations_records_them_again_and_re
 
     import cabra_models.shipped
     import cabra_models.training.student as student_training
-    from cabra_models.tasks import DELAYS, FULL_TASKS
     from cabra_models.runtime import seeded
     from cabra_models.student import StudentConfig
     from cabra_models.sweep import train_student_job
+    from cabra_models.tasks import DELAYS, FULL_TASKS
     from cabra_models.teacher import Teacher, TeacherConfig
 
     with seeded(0):
