@@ -16,6 +16,12 @@
     the paper's size (H=256, K=10, batch 32, L=300: delay 50), on synthetic demonstrations;
     ``--no-adapters`` times the decoder without the adapter bank (the LSTM + arm floor).
 
+``python -m cabra_models.bench adapters``
+    one decoder step of the adapter bank (two slots, batch 32, H=256, K=10, five codes per slot:
+    the phase mask) in three layouts, equal to 1e-5: one matmul per code block (the fused
+    decoder's), both slots' blocks merged, and one padded ``bmm`` over the codes; microseconds per
+    step, the multiply-adds each does (padding included) and the adapter weights a step reads.
+
 ``python -m cabra_models.bench sweep``
     two student-iteration jobs side by side (one thread each, the way a sweep trains two students on
     a 2-core machine): as two plain processes, on a dask LocalCluster with dask's default worker
@@ -320,6 +326,75 @@ def bench_student(batch: int = 32, steps: int = 300, threads: int = 2, repeats: 
     return out
 
 
+@_confined()
+def bench_adapters(batch: int = 32, hidden: int = 256, n_codes: int = 10, threads: int = 1,
+                   repeats: int = 500) -> dict[str, dict[str, float]]:
+    """The adapter bank's forward for one decoder step, D_s = tanh(h W_in[k_s]^T) W_out[k_s]^T for
+    two slots, in three layouts (checked equal): ``{layout: {"us": median microseconds per step,
+    "mmac": multiply-adds (millions, padding included)}}`` and ``"weights_mb"``, the adapter
+    weights a step reads. Codes: slot 0 from the first half of the bank, slot 1 from the second
+    (the phase mask), uniform over the batch rows."""
+    from cabra_models._kernels.student_decoder import _code_blocks
+
+    B, H, K = batch, hidden, n_codes
+    gen = torch.Generator().manual_seed(0)
+    codes = torch.stack([torch.randint(0, K // 2, (B,), generator=gen),
+                         torch.randint(K // 2, K, (B,), generator=gen)], 1)
+    W_in_T = (torch.randn(K, H, H, generator=gen) / H ** 0.5).transpose(1, 2)  # the decoder's views
+    W_out_T = (torch.randn(K, H, H, generator=gen) / H ** 0.5).transpose(1, 2)
+    h = torch.randn(B, H, generator=gen)
+    outs = {name: torch.empty(2 * B, H) for name in ("per code", "slots merged", "padded bmm")}
+    u, d = torch.empty(2 * B, H), torch.empty(2 * B, H)
+
+    def blockwise(perm, blocks, rows, out):  # rows sorted by code: one mm per code each way
+        hs = h.index_select(0, rows)
+        for code, a, b in blocks:
+            torch.mm(hs[a:b], W_in_T[code], out=u[a:b])
+        u[:rows.numel()].tanh_()
+        for code, a, b in blocks:
+            torch.mm(u[a:b], W_out_T[code], out=d[a:b])
+        out.index_copy_(0, perm, d[:rows.numel()])
+
+    slots = [_code_blocks(codes[:, s]) for s in range(2)]
+    per_slot_out = [outs["per code"][:B], outs["per code"][B:]]
+
+    def per_code():
+        for (perm, blocks), out in zip(slots, per_slot_out):
+            blockwise(perm, blocks, perm, out)
+
+    merged_perm, merged_blocks = _code_blocks(codes.T.reshape(-1))  # rows (slot, b) -> h row b
+    merged_rows = merged_perm % B
+
+    def slots_merged():
+        blockwise(merged_perm, merged_blocks, merged_rows, outs["slots merged"])
+
+    present = [code for code, _, _ in merged_blocks]
+    width = max(b - a for _, a, b in merged_blocks)
+    pad = torch.full((len(present), width), B, dtype=torch.long)  # row B of h_pad is zero
+    for j, (_, a, b) in enumerate(merged_blocks):
+        pad[j, :b - a] = merged_rows[a:b]
+    real = torch.cat([torch.arange(j * width, j * width + b - a) for j, (_, a, b) in enumerate(merged_blocks)])
+    W_in_p, W_out_p = W_in_T[present].contiguous(), W_out_T[present].contiguous()
+    h_pad = torch.cat([h, torch.zeros(1, H)])
+
+    def padded_bmm():
+        hs = h_pad.index_select(0, pad.view(-1)).view(len(present), width, H)
+        out = torch.bmm(torch.bmm(hs, W_in_p).tanh_(), W_out_p)
+        outs["padded bmm"].index_copy_(0, merged_perm, out.view(-1, H).index_select(0, real))
+
+    layouts = {"per code": (per_code, 2 * B), "slots merged": (slots_merged, 2 * B),
+               "padded bmm": (padded_bmm, len(present) * width)}
+    res: dict = {}
+    for name, (fn, rows) in layouts.items():
+        res[name] = {"us": _best_of(fn, repeats)[1] * 1e6, "mmac": 2 * rows * H * H / 1e6}
+    ref = outs["per code"]
+    for name in ("slots merged", "padded bmm"):
+        if not torch.allclose(outs[name], ref, atol=1e-5):
+            raise AssertionError(f"adapter layout {name!r} differs from the per-code one")
+    res["weights_mb"] = 2 * len(present) * H * H * 4 / 1e6
+    return res
+
+
 def student_iterations_job(config: dict, seed: int, folder) -> dict:
     """A sweep job (``cabra_models.bench:student_iterations_job``): ``config["iterations"]`` fused
     student training iterations at one thread (batch 32, 300 steps); the median seconds each."""
@@ -385,6 +460,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--no-adapters", action="store_true")
+    p = sub.add_parser("adapters", help="one decoder step of the adapter bank in three layouts")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--repeats", type=int, default=500)
     p = sub.add_parser("sweep", help="two student jobs side by side: plain processes against dask")
     p.add_argument("--iterations", type=int, default=8)
     args = parser.parse_args(argv)
@@ -405,6 +483,13 @@ def main(argv: list[str] | None = None) -> None:
         print("  fused iteration, median parts: " + ", ".join(f"{k} {v:.3f} s" for k, v in res["parts"].items()))
         if not args.no_adapters and (args.batch, args.steps) == (32, 300):
             print(_goal_line("student", res["fused"][0]))
+    elif args.what == "adapters":
+        res = bench_adapters(threads=args.threads, repeats=args.repeats)
+        print(f"adapter bank, one decoder step: batch 32, H=256, K=10, two slots, {args.threads} thread(s); "
+              f"the step reads {res.pop('weights_mb'):.1f} MB of adapter weights")
+        for name, r in res.items():
+            print(f"  {name:13s} {r['us']:7.1f} us per step, {r['mmac']:5.1f} M multiply-adds, "
+                  f"{1e3 * r['mmac'] / r['us']:5.1f} GMAC/s")
     elif args.what == "sweep":
         res = bench_sweep(args.iterations)
         base = res["plain processes"]

@@ -22,3 +22,10 @@ def test_machine_line_names_cores_bfloat16_and_load():
 
 def test_matmul_rate_is_a_positive_rate_of_the_shape_given():
     assert bench.matmul_rate(64, 32, 16, repeats=1) > 0
+
+
+def test_adapter_layouts_agree_and_count_their_arithmetic():
+    res = bench.bench_adapters(batch=6, hidden=8, n_codes=4, repeats=1)
+    assert set(res) == {"per code", "slots merged", "padded bmm", "weights_mb"}
+    assert res["per code"]["mmac"] == res["slots merged"]["mmac"] == 2 * 12 * 8 * 8 / 1e6
+    assert res["padded bmm"]["mmac"] >= res["per code"]["mmac"] and 0 < res["weights_mb"] <= 2 * 4 * 8 * 8 * 4 / 1e6
