@@ -23,7 +23,8 @@ Choices where the paper is silent
 - K = 1: one code for both segments, so no phase mask, no DIAYN and no KL_z (nothing to choose);
   no adapters: the decoder loss trains the LSTM recurrence, the task reaches it through its cues
   only (``cabra_models.recipes``).
-- Everything else as the shipped recipe, same schedule (1,800 iterations), one training seed each.
+- Everything else as the shipped recipe, same schedule (1,800 iterations), one training seed each;
+  ``diayn-long`` is DIAYN on over 4,000 iterations (the same 800 at 1e-3, then a slower cosine).
 
 Examples
 --------
