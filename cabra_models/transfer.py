@@ -571,6 +571,9 @@ def save_transfer(ds, path: str | Path = TRANSFER_FILE) -> Path:
     """Write the dataset as compressed netCDF (h5netcdf)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    ds = ds.copy()
+    for var in ds.variables.values():  # a loaded file's encodings (fixed string widths) would truncate longer names
+        var.encoding = {}
     enc = {v: {"zlib": True, "complevel": 9, "shuffle": True} for v in ds.data_vars}
     ds.to_netcdf(path, engine="h5netcdf", encoding=enc, invalid_netcdf=False)
     return path

@@ -337,3 +337,14 @@ def test_a_figure_whose_runs_are_missing_names_the_command(tmp_path):
         figS1_butterfly.prepare(cache_dir=tmp_path, path=path)
     table = tr.summarise(tr.load_transfer(path))  # a partial set still prints: no ratio where one side is absent
     assert "ratio" not in table["butterfly", "soft"]["movement"] and "teacher" not in table["butterfly", "soft"]["final"]
+
+
+def test_merged_results_keep_network_names_longer_than_a_loaded_files(tmp_path):
+    """A loaded file's string coordinate carries its width in its encoding; saving a merge with a
+    longer name under it truncated 'no-diayn-no-exc' to 'no-diayn-n'."""
+    run = lambda name: tr.run_transfer({name: _teacher()}, targets=["two_petal"], variants=["soft"], seeds=[0],  # noqa: E731
+                                       config=tr.TransferConfig(steps=1), progress=False)
+    short = tr.load_transfer(tr.save_transfer(run("ab"), tmp_path / "short.nc"))
+    longer = tr.load_transfer(tr.save_transfer(run("a-much-longer-name"), tmp_path / "long.nc"))
+    path = tr.save_transfer(tr.merge_transfer(longer, short), tmp_path / "merged.nc")
+    assert tr.load_transfer(path).network.values.tolist() == ["a-much-longer-name", "ab"]
