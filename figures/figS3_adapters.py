@@ -53,7 +53,7 @@ log = logging.getLogger(__name__)
 NAME = "figS3"
 BAR = 1e-2  # m: the suite counts as learned when every task's held-out L1 is under it
 #: configuration -> label; "shipped" is data/student, the others data/ablations/<name>
-LABELS = {"shipped": "shipped (No DIAYN)", "diayn": "DIAYN on (paper's full)", "no-diayn-no-exc": "No DIAYN, no exc",
+LABELS = {"shipped": "shipped (No DIAYN)", "diayn": "DIAYN on, 1,800 iterations", "no-diayn-no-exc": "No DIAYN, no exc",
           "diayn-long": "DIAYN on, 4,000 iterations", "one-adapter": "K = 1", "no-adapters": "no adapters"}
 S3_CONFIGS = ("one-adapter", "no-adapters")
 
