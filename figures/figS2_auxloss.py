@@ -66,7 +66,7 @@ ABLATION_TRANSFER_FILE = DATA_DIR / "transfer" / "ablations.nc"
 TARGETS = ("two_petal", "butterfly")
 #: (network in the transfer results, label, the paper's name, paper id stem or None)
 CONFIGS = (("diayn-long", "full, 4,000 it.", "full", "ablation_full"),
-           ("diayn", "full, 1,800 it.", "full (1,800 iterations)", None),
+           ("diayn", "full, 1,800 it.", "full", None),
            ("student", "No DIAYN (shipped)", "No DIAYN", None),
            ("no-diayn-no-exc", "No DIAYN, no exc", "No DIAYN, no exc", None))
 COMMAND = ("python -m cabra_models transfer --networks student --variants soft --append --student "
