@@ -218,27 +218,42 @@ def _raise_non_finite(count: int) -> None:
     raise NonFiniteExcitation(f"muscle excitations must be finite; got {count} non-finite excitation value(s)")
 
 
+_FLOATS = (np.dtype(np.float32), np.dtype(np.float64))
+
+
 class _Step(torch.autograd.Function):
-    # The kernels read strided arrays, so the excitations of a closed loop (a column of a
-    # (batch, time, 6) tensor, usually) are not copied: one copy per step was 15% of the step.
+    # The per-step path is dominated by Python around a ~20 us kernel pair (`bench plant`), so
+    # it does each thing once: the inputs are checked on their numpy views (the descriptive
+    # check runs only to word an error), the excitations of a closed loop (a column of a
+    # (batch, time, 6) tensor, usually) are read in place rather than copied, and the reverse
+    # pass reuses the forward's numpy views. The tensors are still saved with
+    # save_for_backward, so an in-place change of a state or excitation before backward raises
+    # as it does for any torch op.
     @staticmethod
-    def forward(ctx, state, u, params):
-        S, U = state.detach().numpy(), u.detach().numpy()
+    def forward(ctx, state, u, arm):
+        try:
+            S, U = state.detach().numpy(), u.detach().numpy()
+        except (AttributeError, TypeError, RuntimeError):
+            S = U = None
+        if S is None or S.ndim != 2 or S.shape[1] != STATE_SIZE or U.shape != (S.shape[0], N_MUSCLES) \
+                or S.dtype not in _FLOATS or U.dtype != S.dtype:
+            arm._check(state, u, time_axis=False)
+            raise ValueError(f"unsupported state / excitations: {type(state).__name__}, {type(u).__name__}")
         out = np.empty_like(S)
-        bad = step_batch(S, U, out, params)
+        bad = step_batch(S, U, out, arm.packed_params)
         if bad:
             _raise_non_finite(int(bad))
         ctx.save_for_backward(state, u)
-        ctx.params = params
+        ctx.views = S, U, arm.packed_params
         return torch.from_numpy(out)
 
     @staticmethod
     def backward(ctx, g):
-        state, u = ctx.saved_tensors
-        S, U = state.detach().numpy(), u.detach().numpy()
+        ctx.saved_tensors  # raises if a saved input was modified in place since the forward
+        S, U, params = ctx.views
         gS = np.empty_like(S)
         gu = np.empty(U.shape, dtype=S.dtype)
-        step_batch_backward(S, U, g.numpy(), gS, gu, ctx.params)
+        step_batch_backward(S, U, g.numpy(), gS, gu, params)
         return torch.from_numpy(gS), torch.from_numpy(gu), None
 
 
@@ -364,8 +379,7 @@ class Arm:
 
         Differentiable with respect to both. Non-finite excitations raise ``ValueError``.
         """
-        self._check(state, u, time_axis=False)
-        return _Step.apply(state, u, self.packed_params)
+        return _Step.apply(state, u, self)
 
     def rollout(self, state: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """Open-loop rollout: excitations ``u`` (batch, time, 6) -> states (batch, time, STATE_SIZE).

@@ -182,7 +182,7 @@ def bench_teacher(batch: int = 32, movement_steps: int = 260, delay_steps: int =
     excitations), optimizer (clip + Adam step) and network (the rest). The network part is split
     once more into the fused loop's own work (its autograd node alone, forward and backward, on a
     drive of the same shape, less the plant) and the teacher's code around it (drive and noise,
-    output concatenation, loss, and their autograd).
+    output concatenation, loss, and their autograd), of which the two noise draws are timed alone.
     """
     from cabra_models._kernels.arm_physics import step_batch, step_batch_backward
     from cabra_models._kernels.teacher_loop import fused_closed_loop
@@ -240,8 +240,14 @@ def bench_teacher(batch: int = 32, movement_steps: int = 260, delay_steps: int =
         teacher.zero_grad(set_to_none=True)
         torch.autograd.backward([states, h], [g_states, g_h])
 
+    def noise_only():  # the training's two draws, as Teacher.rollout makes them (same generator, same order)
+        noise_gen = torch.Generator().manual_seed(1)
+        torch.randn(batch, L, teacher.config.n_inputs, generator=noise_gen)
+        torch.randn(batch, L, H, generator=noise_gen)
+
     res["plant"] = _best_of(plant_only, repeats)
     res["closed_loop"] = _best_of(closed_loop_only, repeats)
+    res["noise"] = _best_of(noise_only, repeats)
     res["steps"] = (float(trials.n_steps), float(trials.n_steps))
     return res
 
@@ -256,6 +262,8 @@ def _report_teacher(res: dict[str, tuple[float, float]], batch: int, threads: in
     print(f"      fused loop (RNN steps, BPTT, dW)   {(res['closed_loop'][0] - res['plant'][0]) * 1e3:8.1f} ms")
     print(f"      teacher code around it            {(res['fused_fwd_bwd'][0] - res['closed_loop'][0]) * 1e3:8.1f} ms"
           "   (drive, noise, loss, their autograd)")
+    print(f"        of which the noise draws         {res['noise'][0] * 1e3:8.1f} ms"
+          "   (two torch.randn, the training's generator)")
     print(f"    optimizer (clip + Adam)              {res['optimizer'][0] * 1e3:8.1f} ms")
     eager = res["eager_fwd_bwd"][0] + res["optimizer"][0]
     print(f"  plain-torch reference, whole iteration {eager * 1e3:8.1f} ms   ({eager / fused:.2f}x the fused path)")

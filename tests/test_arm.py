@@ -251,6 +251,12 @@ def test_bad_inputs_are_refused_with_clear_messages():
         arm.step(s[:, :10], torch.zeros(3, 6))
     with pytest.raises(ValueError, match="non-finite"):
         arm.step(s, torch.tensor([[0.1] * 6, [float("nan")] + [0.1] * 5, [0.1] * 6]))
+    with pytest.raises(ValueError, match="tensor from Arm.reset"):
+        arm.step(s.numpy(), torch.zeros(3, 6))
+    with pytest.raises(ValueError, match=r"excitations must be a \(batch, 6\) tensor"):
+        arm.step(s, [0.1] * 6)
+    with pytest.raises(TypeError, match="float32 or float64"):
+        arm.step(s.half(), torch.zeros(3, 6, dtype=torch.float16))
     with pytest.raises(ValueError, match="non-finite"):
         arm.rollout(s, torch.full((3, 4, 6), float("inf")))
     with pytest.raises(ValueError, match="joint limits"):
@@ -259,3 +265,17 @@ def test_bad_inputs_are_refused_with_clear_messages():
         arm.reset(q0=[1.0, 1.0, 1.0])
     with pytest.raises(TypeError, match="float32 or torch.float64"):
         arm.reset(dtype=torch.float16)
+
+
+def test_step_refuses_a_backward_through_inputs_modified_in_place():
+    # the reverse pass reuses the forward's numpy views of the inputs; an in-place change of the
+    # state or the excitations between forward and backward must raise, as for any torch op
+    arm = Arm()
+    for which in ("state", "excitations"):
+        state = arm.reset(batch_size=2).requires_grad_(True) * 1.0
+        u = torch.full((2, 6), 0.3, requires_grad=True) * 1.0
+        out = arm.step(state, u)
+        with torch.no_grad():
+            (state if which == "state" else u).add_(0.01)
+        with pytest.raises(RuntimeError, match="modified by an inplace operation"):
+            out.sum().backward()

@@ -29,3 +29,11 @@ def test_adapter_layouts_agree_and_count_their_arithmetic():
     assert set(res) == {"per code", "slots merged", "padded bmm", "weights_mb"}
     assert res["per code"]["mmac"] == res["slots merged"]["mmac"] == 2 * 12 * 8 * 8 / 1e6
     assert res["padded bmm"]["mmac"] >= res["per code"]["mmac"] and 0 < res["weights_mb"] <= 2 * 4 * 8 * 8 * 4 / 1e6
+
+
+def test_teacher_bench_splits_an_iteration_into_named_parts(capsys):
+    res = bench.bench_teacher(batch=2, movement_steps=6, delay_steps=2, repeats=1)
+    assert {"fused_fwd_bwd", "optimizer", "eager_fwd_bwd", "plant", "closed_loop", "noise", "steps"} <= set(res)
+    assert all(best > 0 for best, _ in (res[k] for k in res if k != "steps"))
+    bench._report_teacher(res, batch=2, threads=1)
+    assert "of which the noise draws" in capsys.readouterr().out
