@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 
 from cabra_models.checkpoint import atomic_write_bytes
@@ -82,6 +83,35 @@ def _derived_limitations(kind: str, info: dict) -> list[str]:
     return out
 
 
+def lr_phases(train_rows: list[dict]) -> str:
+    """The learning rate over a run, read from its logged training rows, as one phrase.
+
+    A run trained in phases (resumed with a new schedule) stores only its last phase's schedule;
+    the rows' logged learning rates say what every phase did.
+
+    >>> rows = [{"iteration": i, "lr": 1e-3} for i in (50, 100)] + [{"iteration": 150, "lr": 5e-4},
+    ...         {"iteration": 200, "lr": 1e-4}, {"iteration": 250, "lr": 1e-4}]
+    >>> lr_phases(rows)
+    'constant 0.001 to iteration 100, falling to 0.0001 at 200, constant 0.0001 to 250'
+    """
+    rows = [(r["iteration"], r["lr"]) for r in train_rows if "lr" in r]
+    if len(rows) < 2:
+        return f"{rows[0][1]:.2g} at iteration {rows[0][0]}" if rows else ""
+    flat = [math.isclose(lr, prev, rel_tol=1e-9) for (_, prev), (_, lr) in zip(rows, rows[1:])]
+    ends = [i for i in range(1, len(rows)) if i == len(rows) - 1 or flat[i] != flat[i - 1]]
+    parts, start_lr = [], rows[0][1]
+    for end in ends:
+        it, lr = rows[end]
+        if flat[end - 1]:
+            parts.append(f"constant {lr:.2g} to {it}")
+        else:
+            parts.append(f"{'falling' if lr < start_lr else 'rising'} to {lr:.2g} at {it}")
+        start_lr = lr
+    parts[0] = parts[0].replace(" to ", " to iteration ", 1) if parts[0].startswith("constant") else \
+        parts[0].replace(" at ", " at iteration ", 1)
+    return ", ".join(parts)
+
+
 def _evaluation_table(kind: str, ev: dict) -> list[str]:
     if kind == "teacher":
         rows = ["| task | whole trial (m) | movement + hold (m) |", "|---|---|---|"]
@@ -119,6 +149,12 @@ def model_card(folder: str | Path) -> str:
               training_command(kind, train, model if kind == "student" else None), "```", ""]
     if train:
         lines += ["Schedule: " + ", ".join(f"`{k}={v}`" for k, v in _schedule(kind, train).items()) + ".", ""]
+        if info.get("iteration") is not None and info["iteration"] < train.get("iterations", 0):
+            lines += [f"The run was stopped at iteration {info['iteration']} of the {train['iterations']} this "
+                      "schedule names.", ""]
+    phases = lr_phases(history.get("train", []))
+    if phases:
+        lines += [f"Learning rate over the whole run, from the logged training rows (`history.json`): {phases}.", ""]
     lines += ["Model config: " + ", ".join(f"`{k}={v}`" for k, v in model.items()) + ".", ""]
     lines += ["## Data", ""]
     if kind == "teacher":
