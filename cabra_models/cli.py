@@ -186,6 +186,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--append", action="store_true",
                    help="merge into the results already in --out (same settings and networks; these runs replace "
                         "any of the same network, target and variant), to build the set in parts")
+    p.add_argument("--replace", action="store_true",
+                   help="with --append: first drop every run in --out of the networks run now (a re-shipped "
+                        "network, whose weights no longer match its old runs)")
     add_config_flags(p, TransferConfig)
     return parser
 
@@ -340,6 +343,7 @@ def _transfer(parser, args, argv: list[str]) -> int:
         networks["teacher"] = _teacher_from(args.teacher)
     if "student" in args.networks:
         networks[args.student_name] = _student_from(args.student)
+    previous = _appending_to(parser, args, config, networks)
     code_pairs = None
     if config.init == "composed" and "student" in args.networks:
         if args.student is not None:
@@ -353,16 +357,40 @@ def _transfer(parser, args, argv: list[str]) -> int:
                           config=config, progress=not args.quiet, code_pairs=code_pairs)
     ds.attrs["wall_seconds"] = round(time.perf_counter() - start, 1)
     ds.attrs["command"] = "python -m cabra_models " + " ".join(argv)
-    if args.append and args.out.exists():
-        from cabra_models.transfer import load_transfer, merge_transfer
+    if previous is not None:
+        from cabra_models.transfer import merge_transfer
 
-        try:
-            ds = merge_transfer(load_transfer(args.out), ds)
-        except ValueError as err:
-            parser.error(f"--append: {err}")
+        ds = merge_transfer(previous, ds)
     print(save_transfer(ds, args.out))
     _print_transfer(ds)
     return 0
+
+
+def _appending_to(parser, args, config, networks):
+    """The results in --out that this run will be merged into (None: nothing to merge), checked
+    before anything runs, so that a long run is never made only to be refused at the merge."""
+    import dataclasses
+    import json
+
+    from cabra_models.checkpoint import weights_hash
+    from cabra_models.transfer import drop_networks, load_transfer, merge_conflict
+
+    if args.replace and not args.append:
+        parser.error("--replace drops runs from the results in --out: it needs --append")
+    if not (args.append and args.out.exists()):
+        return None
+    previous = load_transfer(args.out)
+    if args.replace:
+        if set(previous.network.values.tolist()) <= set(networks):
+            return None
+        previous = drop_networks(previous, networks)
+    planned = {"settings": json.dumps(dataclasses.asdict(config)), "seeds": json.dumps(list(range(args.seeds))),
+               **{f"weights_hash_{n}": weights_hash(net) for n, net in networks.items()}}
+    conflict = merge_conflict(previous.attrs, planned)
+    if conflict:
+        parser.error(f"--append: the results in {args.out} cannot take these runs: {conflict}"
+                     + (" (add --replace)" if "re-shipped" in conflict else ""))
+    return previous
 
 
 def _print_transfer(ds) -> None:

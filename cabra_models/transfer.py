@@ -118,9 +118,11 @@ __all__ = [
     "TransferConfig",
     "TransferRun",
     "composed_policy",
+    "drop_networks",
     "frozen",
     "interface_rollout",
     "load_transfer",
+    "merge_conflict",
     "merge_transfer",
     "n_interfaces",
     "network_kind",
@@ -593,6 +595,63 @@ def load_transfer(path: str | Path = TRANSFER_FILE):
 _RUN_ATTRS = ("command", "wall_seconds")  # attrs of one invocation, kept per part when datasets merge
 
 
+def _part_networks(part: dict) -> set[str]:
+    """The networks one recorded invocation ran, read from its command line."""
+    words = part.get("command", "").split()
+    nets, name = set(), "student"
+    for i, w in enumerate(words):
+        if w == "--student-name" and i + 1 < len(words):
+            name = words[i + 1]
+    if "--networks" in words:
+        i = words.index("--networks") + 1
+        while i < len(words) and not words[i].startswith("--"):
+            nets.add(words[i])
+            i += 1
+    else:
+        nets = {"teacher", "student"}
+    return {name if n == "student" else n for n in nets}
+
+
+def drop_networks(ds, names):
+    """``ds`` without the runs of the networks ``names`` (every target and variant), their weights'
+    hashes and the recorded invocations that ran only them: what ``transfer --append --replace``
+    does before merging the runs of a re-shipped network.
+
+    Example
+    -------
+    >>> from cabra_models.teacher import TeacherConfig
+    >>> nets = {"teacher": Teacher(TeacherConfig(n_hidden=8)), "other": Teacher(TeacherConfig(n_hidden=8))}
+    >>> ds = run_transfer(nets, targets=["two_petal"], variants=["soft"], seeds=[0], config=TransferConfig(steps=1),
+    ...                   progress=False)
+    >>> kept = drop_networks(ds, ["other"])
+    >>> kept.network.values.tolist(), "weights_hash_other" in kept.attrs
+    (['teacher'], False)
+    """
+    names = set(names)
+    keep = [n for n in ds.network.values.tolist() if n not in names]
+    if not keep:
+        raise ValueError(f"dropping {sorted(names)} would leave no runs (the results hold "
+                         f"{ds.network.values.tolist()})")
+    out = ds.sel(network=keep)
+    attrs = {k: v for k, v in ds.attrs.items() if not (k.startswith("weights_hash_") and k[13:] in names)}
+    if "parts" in attrs:
+        attrs["parts"] = json.dumps([p for p in json.loads(attrs["parts"]) if not _part_networks(p) <= names])
+    out.attrs = attrs
+    return out
+
+
+def merge_conflict(old_attrs: dict, new_attrs: dict) -> str | None:
+    """Why two transfer result sets (their attrs) cannot merge, or None. Only the keys ``new_attrs``
+    holds are compared, so a run can be checked against a file before it is made."""
+    for key in ("settings", "seeds", "go_step", "movement_steps", "segment_bounds"):
+        if key in new_attrs and old_attrs.get(key) != new_attrs[key]:
+            return f"different {key}: {old_attrs.get(key)} vs {new_attrs[key]}"
+    for key in set(old_attrs) & set(new_attrs):
+        if key.startswith("weights_hash_") and old_attrs[key] != new_attrs[key]:
+            return f"different networks ({key} differs: the network was re-shipped; replace its runs)"
+    return None
+
+
 def merge_transfer(old, new):
     """One dataset from two of :func:`transfer_dataset` with the same settings, seeds and networks'
     weights (checked): the union of their (network, target, variant) runs, ``new`` winning where
@@ -608,13 +667,9 @@ def merge_transfer(old, new):
     >>> merge_transfer(a, b).target.values.tolist()
     ['two_petal', 'butterfly']
     """
-    for key in ("settings", "seeds", "go_step", "movement_steps", "segment_bounds"):
-        if old.attrs.get(key) != new.attrs.get(key):
-            raise ValueError(f"cannot merge transfer results with different {key}: {old.attrs.get(key)} vs "
-                             f"{new.attrs.get(key)}")
-    for key in set(old.attrs) & set(new.attrs):
-        if key.startswith("weights_hash_") and old.attrs[key] != new.attrs[key]:
-            raise ValueError(f"cannot merge transfer results of different networks ({key} differs)")
+    conflict = merge_conflict(old.attrs, new.attrs)
+    if conflict:
+        raise ValueError(f"cannot merge transfer results with {conflict}")
     merged = new.combine_first(old)
     order = lambda dim: list(dict.fromkeys(old[dim].values.tolist() + new[dim].values.tolist()))
     merged = merged.reindex(network=order("network"), target=order("target"), variant=order("variant"))

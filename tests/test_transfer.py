@@ -348,3 +348,49 @@ def test_merged_results_keep_network_names_longer_than_a_loaded_files(tmp_path):
     longer = tr.load_transfer(tr.save_transfer(run("a-much-longer-name"), tmp_path / "long.nc"))
     path = tr.save_transfer(tr.merge_transfer(longer, short), tmp_path / "merged.nc")
     assert tr.load_transfer(path).network.values.tolist() == ["a-much-longer-name", "ab"]
+
+
+def test_a_reshipped_network_is_refused_before_it_runs_and_replaced_with_replace(standin, tmp_path, monkeypatch):
+    from cabra_models import cli
+    from cabra_models.teacher import TeacherConfig
+
+    _, _, nets = standin
+    out = tmp_path / "parts.nc"
+    base = ["-q", "transfer", "--out", str(out), "--steps", "1", "--seeds", "1", "--networks", "teacher",
+            "--variants", "soft"]
+    monkeypatch.setattr(cli, "_teacher_from", lambda path: nets["teacher"])
+    assert cli.main(base + ["--targets", "two_petal"]) == 0
+    assert cli.main(base + ["--append", "--targets", "butterfly"]) == 0
+    torch.manual_seed(5)
+    reshipped = tr.Teacher(TeacherConfig(n_hidden=nets["teacher"].config.n_hidden))
+    monkeypatch.setattr(cli, "_teacher_from", lambda path: reshipped)
+    ran = []
+    monkeypatch.setattr(tr, "run_transfer", lambda *a, **k: ran.append(1))
+    with pytest.raises(SystemExit):  # refused at the check, before any run
+        cli.main(base + ["--append", "--targets", "two_petal"])
+    assert not ran
+    monkeypatch.undo()
+    monkeypatch.setattr(cli, "_teacher_from", lambda path: reshipped)
+    assert cli.main(base + ["--append", "--replace", "--targets", "two_petal"]) == 0
+    ds = tr.load_transfer(out)
+    assert ds.attrs["weights_hash_teacher"] == tr.weights_hash(reshipped)
+    assert ds.target.values.tolist() == ["two_petal"]  # the old weights' butterfly went with them
+    with pytest.raises(SystemExit):
+        cli.main(base + ["--replace", "--targets", "two_petal"])  # --replace needs --append
+
+
+def test_drop_networks_keeps_the_others_and_their_parts():
+    nets = {"teacher": _teacher(), "student": _student()}
+    parts = tr.merge_transfer(
+        tr.run_transfer({"teacher": nets["teacher"]}, targets=["two_petal"], variants=["soft"], seeds=[0],
+                        config=tr.TransferConfig(steps=1), progress=False),
+        tr.run_transfer({"student": nets["student"]}, targets=["two_petal"], variants=["soft"], seeds=[0],
+                        config=tr.TransferConfig(steps=1), progress=False))
+    parts.attrs["parts"] = __import__("json").dumps([
+        {"command": "python -m cabra_models transfer --networks teacher --out a.nc"},
+        {"command": "python -m cabra_models transfer --networks student --student-name student --out a.nc"}])
+    kept = tr.drop_networks(parts, ["student"])
+    assert kept.network.values.tolist() == ["teacher"] and "weights_hash_student" not in kept.attrs
+    assert [p["command"].split()[5] for p in __import__("json").loads(kept.attrs["parts"])] == ["teacher"]
+    with pytest.raises(ValueError, match="no runs"):
+        tr.drop_networks(kept, ["teacher"])
