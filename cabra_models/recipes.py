@@ -11,7 +11,11 @@ The ablations (paper Figures S2, S3; ``FIGURES.md`` defines the S3 ones):
 - ``one-adapter``: K = 1, one code for both segments (no phase mask, no DIAYN, no KL_z);
 - ``no-adapters``: no adapter bank; the decoder loss may train the recurrence;
 - ``diayn-long``: ``diayn`` on a longer schedule (4,000 iterations: the same 800 at 1e-3, then a
-  slower cosine to 1e-4), to see whether DIAYN's tracking reaches 1e-2 m with more training.
+  slower cosine to 1e-4), to see whether DIAYN's tracking reaches 1e-2 m with more training. The
+  shipped ``data/ablations/diayn-long`` went on from this recipe's end at a constant 1e-4 and was
+  stopped at its first evaluation with every task under 1e-2 m (iteration 6,750)::
+
+      python -m cabra_models train-student --out <run> --resume --iterations 8000 --lr 1e-4 --lr-final 1e-4
 
 Example
 -------

@@ -3,7 +3,7 @@ r"""Figure S2 (``fig:auxloss-ablation``): the auxiliary losses and transfer.
 Three students of one recipe but for the auxiliary losses, each put through the soft two-petal
 (350 steps) and butterfly (600 steps) transfer of Figure 6 (:mod:`figures.fig6_transfer`, same
 protocol, 5 initialisation seeds): the paper's full configuration (DIAYN on) at the shipped
-schedule's 1,800 iterations (``data/ablations/diayn``) and at 4,000 (``data/ablations/diayn-long``),
+schedule's 1,800 iterations (``data/ablations/diayn``) and at 6,750 (``data/ablations/diayn-long``),
 the paper's "No DIAYN" (our shipped student, ``data/student``) and "No DIAYN, no exc" (also no
 excitation loss, ``data/ablations/no-diayn-no-exc``). The runs are not
 made here: the shipped student's are in ``data/transfer/transfer.nc`` and the ablations' in
@@ -25,7 +25,7 @@ Choices where the paper is silent
 - One training seed per configuration, as the paper (the shipped student's seed spread is in the
   ``seeds`` figure); L1 printed in the panels; "final" = after the last update, as in Figure 6.
 - The paper's "full" learned the suite; at 1,800 iterations ours had not (held-out 0.036 m), so
-  the 4,000-iteration student stands for the paper's full in the numbers report (chosen before its
+  the longer-trained student stands for the paper's full in the numbers report (chosen before its
   transfer was run) and the 1,800-iteration one is shown beside it.
 
 Examples
@@ -65,7 +65,7 @@ NAME = "figS2"
 ABLATION_TRANSFER_FILE = DATA_DIR / "transfer" / "ablations.nc"
 TARGETS = ("two_petal", "butterfly")
 #: (network in the transfer results, label, the paper's name, paper id stem or None)
-CONFIGS = (("diayn-long", "full, 4,000 it.", "full", "ablation_full"),
+CONFIGS = (("diayn-long", "full, 6,750 it.", "full", "ablation_full"),
            ("diayn", "full, 1,800 it.", "full", None),
            ("student", "No DIAYN (shipped)", "No DIAYN", None),
            ("no-diayn-no-exc", "No DIAYN, no exc", "No DIAYN, no exc", None))
@@ -120,12 +120,12 @@ def panel_missing(ax: Axes, data: TransferFigureData, label: str, command: str) 
 
 
 def draw(data: S2Data) -> Figure:
-    """The 2 x 5 grid: target, full (4,000 and 1,800 iterations), No DIAYN, No DIAYN no exc; two-petal on top, butterfly below.
+    """The 2 x 5 grid: target, full (6,750 and 1,800 iterations), No DIAYN, No DIAYN no exc; two-petal on top, butterfly below.
 
     Examples
     --------
     >>> [ax.get_title() for ax in draw(_example()).axes][:2]
-    ['two-petal (teacher 0.040 m)', 'full, 4,000 it.: 0.010 m']
+    ['two-petal (teacher 0.040 m)', 'full, 6,750 it.: 0.010 m']
     """
     with style.figure_style():
         fig = Figure(figsize=(style.DOUBLE_COLUMN, 3.8))

@@ -24,7 +24,8 @@ Choices where the paper is silent
   no adapters: the decoder loss trains the LSTM recurrence, the task reaches it through its cues
   only (``cabra_models.recipes``).
 - Everything else as the shipped recipe, same schedule (1,800 iterations), one training seed each;
-  ``diayn-long`` is DIAYN on over 4,000 iterations (the same 800 at 1e-3, then a slower cosine).
+  ``diayn-long`` is DIAYN on over 6,750 iterations (the same 800 at 1e-3, a slower cosine to 1e-4 at
+  4,000, then 1e-4 until every task was under 1e-2 m).
 
 Examples
 --------
@@ -54,7 +55,7 @@ NAME = "figS3"
 BAR = 1e-2  # m: the suite counts as learned when every task's held-out L1 is under it
 #: configuration -> label; "shipped" is data/student, the others data/ablations/<name>
 LABELS = {"shipped": "shipped (No DIAYN)", "diayn": "DIAYN on, 1,800 iterations", "no-diayn-no-exc": "No DIAYN, no exc",
-          "diayn-long": "DIAYN on, 4,000 iterations", "one-adapter": "K = 1", "no-adapters": "no adapters"}
+          "diayn-long": "DIAYN on, 6,750 iterations", "one-adapter": "K = 1", "no-adapters": "no adapters"}
 S3_CONFIGS = ("one-adapter", "no-adapters")
 
 
