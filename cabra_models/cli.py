@@ -485,19 +485,35 @@ def _print_ablations() -> None:
     from cabra_models.tasks import FULL_TASKS
     from cabra_models.transfer import TRANSFER_FILE, load_transfer, summarise
 
+    from cabra_models.checkpoint import weights_hash
+    from cabra_models.shipped import load_ablation, load_student, load_teacher
+
     rows = {"shipped (no DIAYN)": shipped_info(STUDENT_DIR)}
     rows.update({name: shipped_info(ABLATIONS_DIR / name) for name in ablation_names()})
+    loaders = {"shipped (no DIAYN)": load_student, "teacher": load_teacher,
+               **{name: (lambda n=name: load_ablation(n)) for name in ablation_names()}}
     transfer: dict[str, dict] = {}
+    stale: set[str] = set()  # transfer runs made with other weights than the ones shipped now
     for path, rename in ((TRANSFER_FILE, {"student": "shipped (no DIAYN)", "teacher": "teacher"}),
                          (DATA_DIR / "transfer" / "ablations.nc", {})):
         if path.exists():
-            for (target, variant), entry in summarise(load_transfer(path)).items():
+            ds = load_transfer(path)
+            for net in ds.network.values.tolist():
+                name = rename.get(net, net)
+                if name in loaders and ds.attrs.get(f"weights_hash_{net}") != weights_hash(loaders[name]()):
+                    stale.add(name)
+            for (target, variant), entry in summarise(ds).items():
                 if variant == "soft":
                     for net, (mean, _) in ((k, v) for k, v in entry["final"].items() if k != "ratio"):
                         transfer.setdefault(rename.get(net, net), {})[target] = mean
     head = " ".join(f"{t:>14}" for t in FULL_TASKS)
     print(f"{'student':<20} {head} {'mean':>8} {'worst':>8}   {'two-petal':>9} {'butterfly':>9}")
-    cell = lambda name, t: f"{transfer[name][t]:>9.4f}" if t in transfer.get(name, {}) else f"{'-':>9}"  # noqa: E731
+
+    def cell(name, t):
+        if t not in transfer.get(name, {}):
+            return f"{'-':>9}"
+        return f"{'stale':>9}" if name in stale else f"{transfer[name][t]:>9.4f}"
+
     for name, info in rows.items():
         ev = info["evaluation"]
         print(f"{name:<20} " + " ".join(f"{ev['tasks'][t]['hand_l1']:>14.4f}" for t in FULL_TASKS)
@@ -513,6 +529,9 @@ def _print_ablations() -> None:
     print("held-out hand L1 (m) to the teacher, 32 test directions x 3 delays; transfer: soft policy, final "
           "hand L1 (m), mean of 5 initialisation seeds; '-': not run; task-blind floor: the best movement that "
           "ignores the task (the decoder never reads the rule)")
+    for name in sorted(stale):
+        print(f"stale: {name}'s transfer runs were made with other weights than the ones shipped now; rerun them "
+              f"with python -m cabra_models transfer ... --append --replace")
     missing = sorted(set(ABLATIONS) - set(ablation_names()))
     if missing:
         print(f"not shipped yet: {', '.join(missing)} (python -m cabra_models sweep --recipes {' '.join(missing)} ...)")

@@ -77,6 +77,18 @@ def test_cli_sweep_refuses_unknown_recipes_and_prints_the_ablation_table(tmp_pat
     assert main(["-q", "ablations"]) == 0
     out = capsys.readouterr().out
     assert "shipped (no DIAYN)" in out and "0.0035" in out
+    assert "stale" not in out  # every shipped transfer was made with the weights shipped now
+
+
+def test_the_ablation_table_marks_transfers_of_other_weights_stale(monkeypatch, capsys):
+    import cabra_models.checkpoint
+    from cabra_models.cli import main
+
+    monkeypatch.setattr(cabra_models.checkpoint, "weights_hash", lambda model: "re-shipped")
+    assert main(["-q", "ablations"]) == 0
+    out = capsys.readouterr().out
+    assert "0.0264" not in out and "stale: diayn-long's transfer runs" in out
+    assert out.splitlines()[1].split()[-2:] == ["stale", "stale"]
 
 
 def worker_settings_job(config: dict, seed: int, folder) -> dict:
