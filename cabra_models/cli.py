@@ -366,14 +366,29 @@ def _transfer(parser, args, argv: list[str]) -> int:
     return 0
 
 
+def transfer_command_networks(command: str) -> set[str]:
+    """The network labels a recorded ``python -m cabra_models transfer ...`` command ran, read with
+    this CLI's own parser (defaults included); an empty set for anything it cannot read.
+
+    >>> sorted(transfer_command_networks("python -m cabra_models transfer --networks student --student-name seed1"))
+    ['seed1']
+    >>> sorted(transfer_command_networks("python -m cabra_models transfer --targets butterfly"))
+    ['student', 'teacher']
+    """
+    words = command.split()
+    if "transfer" not in words:
+        return set()
+    try:
+        args, _ = _parser().parse_known_args(words[words.index("transfer"):])
+    except SystemExit:  # argparse's way of refusing, e.g. a choice this version no longer has
+        return set()
+    return {args.student_name if n == "student" else n for n in args.networks}
+
+
 def _appending_to(parser, args, config, networks):
     """The results in --out that this run will be merged into (None: nothing to merge), checked
     before anything runs, so that a long run is never made only to be refused at the merge."""
-    import dataclasses
-    import json
-
-    from cabra_models.checkpoint import weights_hash
-    from cabra_models.transfer import drop_networks, load_transfer, merge_conflict
+    from cabra_models.transfer import drop_networks, load_transfer, merge_conflict, run_identity
 
     if args.replace and not args.append:
         parser.error("--replace drops runs from the results in --out: it needs --append")
@@ -384,9 +399,7 @@ def _appending_to(parser, args, config, networks):
         if set(previous.network.values.tolist()) <= set(networks):
             return None
         previous = drop_networks(previous, networks)
-    planned = {"settings": json.dumps(dataclasses.asdict(config)), "seeds": json.dumps(list(range(args.seeds))),
-               **{f"weights_hash_{n}": weights_hash(net) for n, net in networks.items()}}
-    conflict = merge_conflict(previous.attrs, planned)
+    conflict = merge_conflict(previous.attrs, run_identity(networks, range(args.seeds), config))
     if conflict:
         parser.error(f"--append: the results in {args.out} cannot take these runs: {conflict}"
                      + (" (add --replace)" if "re-shipped" in conflict else ""))

@@ -128,6 +128,7 @@ __all__ = [
     "network_kind",
     "optimise_policy",
     "policy_weights",
+    "run_identity",
     "run_transfer",
     "save_transfer",
     "smooth_curve",
@@ -541,9 +542,7 @@ def transfer_dataset(runs: Mapping[tuple[str, str, str], TransferRun], networks:
         "title": "compositional transfer: policies over frozen networks' task interfaces",
         "command": COMMAND,
         "cabra_version": __version__,
-        "settings": json.dumps(dataclasses.asdict(config)),
         "steps_per_target": json.dumps({t: config.n_steps(t) for t in targets}),
-        "seeds": json.dumps([int(s) for s in seeds]),
         "go_step": int(probe.go_step),
         "movement_steps": int(probe.movement_steps),
         "segment_bounds": json.dumps(seg_bounds),
@@ -553,9 +552,8 @@ def transfer_dataset(runs: Mapping[tuple[str, str, str], TransferRun], networks:
         "teacher_interfaces": json.dumps(list(TASK_NAMES)),
         "student_interfaces": json.dumps([f"z{k}" for k in range(K)]),
         "student_training_tasks": json.dumps(list(FULL_TASKS)),
+        **run_identity({n: networks[n] for n in names}, seeds, config),
     }
-    for n in names:
-        attrs[f"weights_hash_{n}"] = weights_hash(networks[n])
     ds = xr.Dataset(
         {"loss": (("network", "target", "variant", "seed", "step"), loss),
          "hand": (("network", "target", "variant", "seed", "sample", "xy"), hand),
@@ -595,23 +593,6 @@ def load_transfer(path: str | Path = TRANSFER_FILE):
 _RUN_ATTRS = ("command", "wall_seconds")  # attrs of one invocation, kept per part when datasets merge
 
 
-def _part_networks(part: dict) -> set[str]:
-    """The networks one recorded invocation ran, read from its command line."""
-    words = part.get("command", "").split()
-    nets, name = set(), "student"
-    for i, w in enumerate(words):
-        if w == "--student-name" and i + 1 < len(words):
-            name = words[i + 1]
-    if "--networks" in words:
-        i = words.index("--networks") + 1
-        while i < len(words) and not words[i].startswith("--"):
-            nets.add(words[i])
-            i += 1
-    else:
-        nets = {"teacher", "student"}
-    return {name if n == "student" else n for n in nets}
-
-
 def drop_networks(ds, names):
     """``ds`` without the runs of the networks ``names`` (every target and variant), their weights'
     hashes and the recorded invocations that ran only them: what ``transfer --append --replace``
@@ -633,11 +614,25 @@ def drop_networks(ds, names):
         raise ValueError(f"dropping {sorted(names)} would leave no runs (the results hold "
                          f"{ds.network.values.tolist()})")
     out = ds.sel(network=keep)
-    attrs = {k: v for k, v in ds.attrs.items() if not (k.startswith("weights_hash_") and k[13:] in names)}
+    attrs = {k: v for k, v in ds.attrs.items() if k not in {f"weights_hash_{n}" for n in names}}
     if "parts" in attrs:
-        attrs["parts"] = json.dumps([p for p in json.loads(attrs["parts"]) if not _part_networks(p) <= names])
+        from cabra_models.cli import transfer_command_networks  # the parts are CLI invocations: read them as it does
+
+        parts = []
+        for part in json.loads(attrs["parts"]):
+            ran = transfer_command_networks(part.get("command", ""))
+            if not ran or not ran <= names:  # a part that ran others, or that cannot be read, stays
+                parts.append(part)
+        attrs["parts"] = json.dumps(parts)
     out.attrs = attrs
     return out
+
+
+def run_identity(networks: Mapping[str, object], seeds: Sequence[int], config: TransferConfig) -> dict[str, str]:
+    """The attrs that decide whether runs may merge (:func:`merge_conflict`): the settings, the
+    initialisation seeds and each network's weights' hash. Known before anything runs."""
+    return {"settings": json.dumps(dataclasses.asdict(config)), "seeds": json.dumps([int(s) for s in seeds]),
+            **{f"weights_hash_{n}": weights_hash(net) for n, net in networks.items()}}
 
 
 def merge_conflict(old_attrs: dict, new_attrs: dict) -> str | None:
