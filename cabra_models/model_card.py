@@ -102,13 +102,12 @@ def lr_phases(train_rows: list[dict]) -> str:
     parts, start_lr = [], rows[0][1]
     for end in ends:
         it, lr = rows[end]
+        where = f"iteration {it}" if not parts else str(it)
         if flat[end - 1]:
-            parts.append(f"constant {lr:.2g} to {it}")
+            parts.append(f"constant {lr:.2g} to {where}")
         else:
-            parts.append(f"{'falling' if lr < start_lr else 'rising'} to {lr:.2g} at {it}")
+            parts.append(f"{'falling' if lr < start_lr else 'rising'} to {lr:.2g} at {where}")
         start_lr = lr
-    parts[0] = parts[0].replace(" to ", " to iteration ", 1) if parts[0].startswith("constant") else \
-        parts[0].replace(" at ", " at iteration ", 1)
     return ", ".join(parts)
 
 
