@@ -493,13 +493,12 @@ def _sweep(parser, args) -> int:
 def _print_ablations() -> None:
     """Held-out hand L1 per task of the shipped student and every shipped ablation (from config.json),
     and their soft transfer (final hand L1, mean over the initialisation seeds) where it was run."""
+    from cabra_models.checkpoint import weights_hash
     from cabra_models.recipes import ABLATIONS
-    from cabra_models.shipped import ABLATIONS_DIR, DATA_DIR, STUDENT_DIR, ablation_names, shipped_info
+    from cabra_models.shipped import (ABLATIONS_DIR, DATA_DIR, STUDENT_DIR, ablation_names, load_ablation, load_student,
+                                      load_teacher, shipped_info)
     from cabra_models.tasks import FULL_TASKS
     from cabra_models.transfer import TRANSFER_FILE, load_transfer, summarise
-
-    from cabra_models.checkpoint import weights_hash
-    from cabra_models.shipped import load_ablation, load_student, load_teacher
 
     rows = {"shipped (no DIAYN)": shipped_info(STUDENT_DIR)}
     rows.update({name: shipped_info(ABLATIONS_DIR / name) for name in ablation_names()})
