@@ -230,15 +230,16 @@ def bench_teacher(batch: int = 32, movement_steps: int = 260, delay_steps: int =
 
     gen = torch.Generator().manual_seed(2)
     L, H = U.shape[1], teacher.config.n_hidden
-    drive = teacher.config.alpha * teacher.config.noise_state * torch.randn(batch, L, H, generator=gen)
-    g_states, g_h = torch.randn(batch, L, S0.shape[1], generator=gen), torch.randn(batch, L, H, generator=gen)
+    drive = teacher.config.alpha * teacher.config.noise_state * torch.randn(L, batch, H, generator=gen)
+    g_states, g_sigmoid_mean = torch.randn(batch, L + 1, S0.shape[1], generator=gen), torch.randn(H, generator=gen)
 
-    def closed_loop_only():
+    def closed_loop_only():  # with gradients where the loss puts them: the states and the two rate statistics
         W_fb = teacher.W_in[:, -arm.feedback_size:]
-        states, h, _, _ = fused_closed_loop(drive, W_fb, teacher.W_rec, teacher.readout.weight, teacher.readout.bias,
-                                            teacher.config.alpha, arm.reset(batch_size=batch), arm.packed_params)
+        states, _, _, _, hidden_mean, sigmoid_mean = fused_closed_loop(
+            drive, W_fb, teacher.W_rec, teacher.readout.weight, teacher.readout.bias, teacher.config.alpha,
+            arm.reset(batch_size=batch), arm.packed_params)
         teacher.zero_grad(set_to_none=True)
-        torch.autograd.backward([states, h], [g_states, g_h])
+        torch.autograd.backward([states, hidden_mean, sigmoid_mean], [g_states, torch.tensor(1.0), g_sigmoid_mean])
 
     def noise_only():  # the training's two draws, as Teacher.rollout makes them (same generator, same order)
         noise_gen = torch.Generator().manual_seed(1)

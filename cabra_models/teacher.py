@@ -83,6 +83,8 @@ class TeacherRollout:
     activation: torch.Tensor  # (B, L+1, 6) muscle activations (state)
     excitation: torch.Tensor  # (B, L, 6) network output
     inputs: torch.Tensor  # (B, L, 28) what the network read (noise-free)
+    hidden_mean: torch.Tensor  # () mean of hidden, the loss's rate term
+    hidden_sigmoid_mean: torch.Tensor  # (H,) mean over trials and samples of sigmoid(hidden), its dynamics term
 
 
 def hand_l1(hand: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -128,44 +130,50 @@ class Teacher(nn.Module):
         W_fb = self.W_in[:, N_TASK_INPUTS:]
         # alpha times everything that does not depend on the closed loop, for all steps at once;
         # alpha scales the small weights rather than the (B, L, H) result, and the noise adds in place
+        # time-major (L, B, H), as the fused loop reads it; the noise is drawn batch-major as ever
         W_in_a = a * self.W_in  # (H, 28)
-        drive = u_task @ W_in_a[:, :N_TASK_INPUTS].T  # (B, L, H)
+        drive = u_task.transpose(0, 1) @ W_in_a[:, :N_TASK_INPUTS].T  # (L, B, H)
         drive.add_(a * self.b)
         if noise:
             n_u = torch.randn(B, L, cfg.n_inputs, generator=generator).to(u_task.dtype)
             n_h = torch.randn(B, L, H, generator=generator).to(u_task.dtype)
-            drive.view(B * L, H).addmm_(n_u.view(B * L, -1), W_in_a.T, alpha=cfg.noise_input)
-            drive.add_(n_h, alpha=a * cfg.noise_state)
+            drive.view(L * B, H).addmm_(n_u.transpose(0, 1).reshape(L * B, -1), W_in_a.T, alpha=cfg.noise_input)
+            drive.add_(n_h.transpose(0, 1), alpha=a * cfg.noise_state)
         dtype = self.W_rec.dtype
         state = arm.reset(batch_size=B, dtype=dtype)
         if fused:
-            states, hs, exc, fb = fused_closed_loop(drive, W_fb, self.W_rec, self.readout.weight,
-                                                    self.readout.bias, a, state, arm.packed_params)
-            hands, acts = states[..., STATE_LAYOUT["hand"]], states[..., STATE_LAYOUT["a"]]
-        else:
-            x = torch.zeros(B, H, dtype=dtype)
-            h = torch.zeros(B, H, dtype=dtype)
-            W_rec_a, W_fb_a = a * self.W_rec.T, a * W_fb.T
-            s, hand_l, h_l, a_l, e_l, fb_l = state, [], [], [], [], []
-            for d_t in drive.unbind(1):
-                fb_t = arm.observe(s)  # (B, 14)
-                x = torch.addmm(torch.addmm(d_t, fb_t, W_fb_a), h, W_rec_a).add_(x, alpha=1 - a)
-                h = F.softplus(x)
-                u = torch.sigmoid(self.readout(h))  # (B, 6)
-                s = arm.step(s, u)
-                fb_l.append(fb_t)
-                h_l.append(h)
-                e_l.append(u)
-                hand_l.append(s[:, STATE_LAYOUT["hand"]])
-                a_l.append(s[:, STATE_LAYOUT["a"]])
-            hands, hs, acts, exc, fb = (torch.stack(v, 1) for v in (hand_l, h_l, a_l, e_l, fb_l))
-        zero_h = torch.zeros(B, 1, H, dtype=dtype)
+            states, hidden, exc, fb, hidden_mean, sigmoid_mean = fused_closed_loop(
+                drive, W_fb, self.W_rec, self.readout.weight, self.readout.bias, a, state, arm.packed_params)
+            return TeacherRollout(
+                hand=states[..., STATE_LAYOUT["hand"]], hidden=hidden, activation=states[..., STATE_LAYOUT["a"]],
+                excitation=exc, inputs=torch.cat([u_task, fb.detach()], -1),
+                hidden_mean=hidden_mean, hidden_sigmoid_mean=sigmoid_mean)
+        # the plain-torch reference, step by step
+        x = torch.zeros(B, H, dtype=dtype)
+        h = torch.zeros(B, H, dtype=dtype)
+        W_rec_a, W_fb_a = a * self.W_rec.T, a * W_fb.T
+        s, hand_l, h_l, a_l, e_l, fb_l = state, [], [], [], [], []
+        for d_t in drive.unbind(0):
+            fb_t = arm.observe(s)  # (B, 14)
+            x = torch.addmm(torch.addmm(d_t, fb_t, W_fb_a), h, W_rec_a).add_(x, alpha=1 - a)
+            h = F.softplus(x)
+            u = torch.sigmoid(self.readout(h))  # (B, 6)
+            s = arm.step(s, u)
+            fb_l.append(fb_t)
+            h_l.append(h)
+            e_l.append(u)
+            hand_l.append(s[:, STATE_LAYOUT["hand"]])
+            a_l.append(s[:, STATE_LAYOUT["a"]])
+        hands, hs, acts, exc, fb = (torch.stack(v, 1) for v in (hand_l, h_l, a_l, e_l, fb_l))
+        hidden = torch.cat([torch.zeros(B, 1, H, dtype=dtype), hs], 1)
         return TeacherRollout(
             hand=torch.cat([state[:, None, STATE_LAYOUT["hand"]], hands], 1),
-            hidden=torch.cat([zero_h, hs], 1),
+            hidden=hidden,
             activation=torch.cat([state[:, None, STATE_LAYOUT["a"]], acts], 1),
             excitation=exc,
             inputs=torch.cat([u_task, fb.detach()], -1),
+            hidden_mean=hidden.mean(),
+            hidden_sigmoid_mean=torch.sigmoid(hidden).mean((0, 1)),
         )
 
     def loss(self, out: TeacherRollout, target: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
@@ -174,10 +182,9 @@ class Teacher(nn.Module):
         parts = {
             "hand_l1": hand_l1(out.hand, target),
             "muscle": cfg.w_muscle * out.activation.abs().sum(-1).mean(),
-            "rate": cfg.w_rate * out.hidden.mean(),  # mean |h|: h = softplus(x) >= 0
+            "rate": cfg.w_rate * out.hidden_mean,  # mean |h|: h = softplus(x) >= 0
             "weight": cfg.w_weight * sum(p.abs().mean() for p in self.parameters()),
-            "dynamics": cfg.w_dynamics * torch.linalg.norm(
-                self.W_rec * torch.sigmoid(out.hidden).mean((0, 1)) ** 2),
+            "dynamics": cfg.w_dynamics * torch.linalg.norm(self.W_rec * out.hidden_sigmoid_mean ** 2),
         }
         total = sum(parts.values())
         return total, {k: float(v.detach()) for k, v in parts.items()}

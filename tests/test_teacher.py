@@ -44,6 +44,29 @@ def test_fused_closed_loop_equals_the_torch_reference(task):
         assert ((got[name] - ref[name]).abs().max() / scale) < 1e-10, name
 
 
+def test_fused_closed_loop_differentiates_any_loss_on_its_outputs():
+    # the teacher's loss reaches the rates through two statistics; a loss on the trajectories
+    # themselves (hidden, excitation, hand alone) must still be differentiated exactly
+    torch.manual_seed(1)
+    model = Teacher(TeacherConfig(n_hidden=16)).double()
+    batch = make_batch("Sinusoid", 2, movement_steps=60, delay_steps=20, seed=2)
+    losses = {
+        "hidden and excitation": lambda out: (out.hidden ** 2).mean() + out.excitation.sum() + out.hand.sum(),
+        "hand only": lambda out: out.hand.abs().sum(),
+        "rate statistics only": lambda out: out.hidden_mean + (out.hidden_sigmoid_mean ** 3).sum(),
+    }
+    for name, loss_of in losses.items():
+        grads = {}
+        for fused in (False, True):
+            out = model.rollout(batch, generator=torch.Generator().manual_seed(4), fused=fused)
+            model.zero_grad()
+            loss_of(out).backward()
+            grads[fused] = {k: p.grad.clone() for k, p in model.named_parameters()}
+        for k, ref in grads[False].items():
+            err = (grads[True][k] - ref).abs().max() / ref.abs().max().clamp_min(1e-300)
+            assert err < 1e-10, (name, k, float(err))
+
+
 def test_rollout_shapes_and_noise_reproducible():
     model = Teacher(TINY)
     batch = make_batch("FullReach", 4, movement_steps=100, delay_steps=50, seed=1)

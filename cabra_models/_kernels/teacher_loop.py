@@ -16,8 +16,17 @@ Per step t = 0..L-1::
     e_t   = sigmoid(W_out h_t + b_out)
     state_t = arm.step(state_{t-1}, e_t)
 
-``drive`` (B, L, H) carries everything that does not depend on the loop (task inputs, bias and
-noise, already multiplied by alpha), so autograd computes its part of the gradient.
+``drive`` (L, B, H), time-major, carries everything that does not depend on the loop (task
+inputs, bias and noise, already multiplied by alpha), so autograd computes its part of the
+gradient. Besides the trajectories, the node returns the two statistics of the rates that the
+teacher's loss regularises, over the L+1 samples of ``hidden`` (h_{-1} = 0 included)::
+
+    hidden_mean           = mean_{b,t,j} h_t[b, j]
+    hidden_sigmoid_mean_j = mean_{b,t} sigmoid(h_t[b, j])
+
+so that their gradients enter the reverse loop as one constant and one (H,) vector rather than as
+a (B, L+1, H) tensor built by autograd (a sigmoid, two means and their backward over 3 M elements
+per iteration at the paper's size). A loss on ``hidden`` itself is still differentiated.
 
 Design
 ------
@@ -44,9 +53,11 @@ other files.
 
 Arrays are time-major inside (each step's block is contiguous) with one padding step, so that
 each weight gradient is one matmul over all (L+1) B rows: ``X`` holds ``x_{-1} = 0`` at index 0
-and step t at t+1, ``Z`` holds ``z_t`` at t; the reverse-time gradient ``GX`` holds step t at t
-and its terminal condition ``gx_L = 0`` at L, ``GR`` step t at t+1 (beside ``h_t`` in ``Z``) and
-zero at 0. Outputs and incoming gradients are batch-major (B, L, .).
+and step t at t+1, ``Z`` holds ``z_t`` at t (so ``Z[:, :, :H]`` is ``hidden``, zero first) and
+``S`` the reset state at 0 and ``state_t`` at t+1; the reverse-time gradient ``GX`` holds step t
+at t and its terminal condition ``gx_L = 0`` at L, ``GR`` step t at t+1 (beside ``h_t`` in ``Z``)
+and zero at 0. The drive and its gradient are time-major; the other outputs are batch-major
+(B, L(+1), .) views of the time-major buffers, so nothing is copied on the way out.
 """
 from __future__ import annotations
 
@@ -65,22 +76,24 @@ _jit = numba.njit(cache=True, fastmath=False, nogil=True)
 
 @_jit
 def _state_gradient(t, Q_fb, G_S, g_state, obs_start):
-    """g_state (B, STATE_SIZE) += the gradients reaching state_t, through fb_{t+1} (Q_fb (B, OBS)) and G_S[t]."""
+    """g_state (B, STATE_SIZE) += the gradients reaching state_t, through fb_{t+1} (Q_fb (B, OBS)) and G_S[t+1]."""
     for b in range(g_state.shape[0]):
         for k in range(Q_fb.shape[1]):
             g_state[b, obs_start + k] += Q_fb[b, k]
         for k in range(g_state.shape[1]):
-            g_state[b, k] += G_S[t, b, k]
+            g_state[b, k] += G_S[t + 1, b, k]
 
 
 @_jit
-def _hidden_gradient(t, g_e_arm, G_E, E, G_H, W_out, Q, SIG, GX, GR, leak):
+def _hidden_gradient(t, g_e_arm, G_E, E, G_H, has_g_h, g_mean, g_sig_mean, SIGH, W_out, Q, SIG, GX, GR, leak):
     """Reverse of the readout and the softplus at step t: GR[t+1] = dL/dr_t, GX[t] = dL/dx_t.
 
-    Time-major: g_e_arm (B, M) is the arm's gradient of e_t; G_E (L, B, M), G_H (L, B, H) the
-    loss's of e and h; E (L, B, M); Q (B, H+OBS) = gx_{t+1} [alpha W_rec | alpha W_fb], whose first
-    H columns reach h_t; SIG (L+1, B, H) = sigmoid of X; GX (L+1, B, H) with GX[L] = 0;
-    GR (L+1, B, M); ``leak`` = 1 - alpha in GX's dtype.
+    Time-major: g_e_arm (B, M) is the arm's gradient of e_t; G_E (L, B, M) the loss's of e;
+    G_H (L+1, B, H) the loss's of ``hidden`` (read only if ``has_g_h``); ``g_mean`` (scalar) and
+    ``g_sig_mean`` (H,) the loss's of the two rate statistics, already divided by the elements
+    they average over; SIGH (L+1, B, H) = sigmoid of ``hidden``; E (L, B, M); Q (B, H+OBS) =
+    gx_{t+1} [alpha W_rec | alpha W_fb], whose first H columns reach h_t; SIG (L+1, B, H) =
+    sigmoid of X; GX (L+1, B, H) with GX[L] = 0; GR (L+1, B, M); ``leak`` = 1 - alpha in GX's dtype.
     """
     M, H = W_out.shape
     proj = np.empty(H, dtype=GX.dtype)  # dL/dr_t W_out, one row
@@ -92,13 +105,19 @@ def _hidden_gradient(t, g_e_arm, G_E, E, G_H, W_out, Q, SIG, GX, GR, leak):
             gr, w = GR[t + 1, b, m], W_out[m]
             for j in range(H):
                 proj[j] += gr * w[j]
-        g_h, q, sig, gx, gx_next = G_H[t, b], Q[b], SIG[t + 1, b], GX[t, b], GX[t + 1, b]
+        q, sig, sh, gx, gx_next = Q[b], SIG[t + 1, b], SIGH[t + 1, b], GX[t, b], GX[t + 1, b]
         for j in range(H):
-            gx[j] = ((g_h[j] + proj[j]) + q[j]) * sig[j] + leak * gx_next[j]
+            g_h = g_mean + g_sig_mean[j] * (sh[j] * (1.0 - sh[j]))
+            if has_g_h:
+                g_h += G_H[t + 1, b, j]
+            gx[j] = ((g_h + proj[j]) + q[j]) * sig[j] + leak * gx_next[j]
 
 
-def _time_major(g: torch.Tensor) -> np.ndarray:
-    """A batch-major (B, L, n) gradient as a contiguous time-major (L, B, n) array."""
+def _time_major(g: torch.Tensor | None, shape: tuple[int, ...], dtype: torch.dtype) -> np.ndarray:
+    """A batch-major (B, L, n) gradient as a contiguous time-major (L, B, n) array; zeros of the
+    time-major ``shape`` where the output got no gradient (None)."""
+    if g is None:
+        return np.zeros(shape, dtype=torch.empty(0, dtype=dtype).numpy().dtype)
     return g.detach().transpose(0, 1).contiguous().numpy()
 
 
@@ -107,12 +126,12 @@ class _FusedClosedLoop(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, drive, W_fb, W_rec, W_out, b_out, alpha, state0, params):
-        B, L, H = drive.shape
+        L, B, H = drive.shape
         M = W_out.shape[0]
         dt = drive.dtype
         W_in_T = torch.cat([(alpha * W_rec.detach()).T, (alpha * W_fb.detach()).T])  # (H+OBS, H)
         W_out_T = W_out.detach().T.contiguous()  # (H, M)
-        D = drive.detach().transpose(0, 1).contiguous()  # (L, B, H)
+        D = drive.detach()  # (L, B, H)
         X = torch.empty(L + 1, B, H, dtype=dt)  # X[t+1] = x_t
         X[0] = 0
         Z = torch.empty(L + 1, B, H + FEEDBACK_SIZE, dtype=dt)  # Z[t] = [h_{t-1} | fb_t]
@@ -132,17 +151,21 @@ class _FusedClosedLoop(torch.autograd.Function):
             Z_np[t + 1, :, H:] = S_np[t + 1, :, FEEDBACK_SLICE]
         if bad:
             raise NonFiniteExcitation(f"the network produced {bad} non-finite muscle excitation(s)")
-        ctx.arrays = (X, Z, S, E)
+        hidden = Z[:, :, :H]  # (L+1, B, H), h_{-1} = 0 first
+        SIGH = torch.sigmoid(hidden)
+        ctx.arrays = (X, Z, S, E, SIGH)
         ctx.alpha, ctx.params = alpha, params
         ctx.save_for_backward(W_fb, W_rec, W_out)
+        ctx.set_materialize_grads(False)
         fb = Z[:L, :, H:].transpose(0, 1)
         ctx.mark_non_differentiable(fb)
-        return S[1:].transpose(0, 1).contiguous(), Z[1:, :, :H].transpose(0, 1), E.transpose(0, 1).contiguous(), fb
+        return (S.transpose(0, 1), hidden.transpose(0, 1), E.transpose(0, 1), fb, hidden.mean(),
+                SIGH.mean((0, 1)))
 
     @staticmethod
-    def backward(ctx, g_states, g_h, g_e, g_fb):
+    def backward(ctx, g_states, g_h, g_e, g_fb, g_hidden_mean, g_sigmoid_mean):
         W_fb, W_rec, W_out = ctx.saved_tensors
-        X, Z, S, E = ctx.arrays
+        X, Z, S, E, SIGH = ctx.arrays
         ctx.arrays = None
         L1, B, H = X.shape
         L, M = L1 - 1, W_out.shape[0]
@@ -157,26 +180,37 @@ class _FusedClosedLoop(torch.autograd.Function):
         g_state = np.zeros((B, STATE_SIZE))  # dL/dstate_t, float64 as the arm's reverse pass
         g_prev = np.empty_like(g_state)
         g_e_arm = np.empty((B, M))
-        G_S, G_H, G_E = _time_major(g_states), _time_major(g_h), _time_major(g_e)
+        G_S = _time_major(g_states, (L + 1, B, STATE_SIZE), dt)
+        G_E = _time_major(g_e, (L, B, M), dt)
+        G_H = _time_major(g_h, (1, 1, 1), dt)  # read only where the loss had a gradient for hidden
+        n = L1 * B  # the samples each statistic averages over
+        g_mean = 0.0 if g_hidden_mean is None else float(g_hidden_mean) / (n * H)
+        g_sig_mean = np.zeros(H, dtype=G_H.dtype) if g_sigmoid_mean is None else \
+            (g_sigmoid_mean.detach() / n).numpy()
         S_np, E_np, Q_np, GX_np, GR_np = S.numpy(), E.numpy(), Q.numpy(), GX.numpy(), GR.numpy()
-        SIG_np, W_out_np, Q_fb = SIG.numpy(), W_out.detach().numpy(), Q.numpy()[:, H:]
+        SIG_np, SIGH_np, W_out_np, Q_fb = SIG.numpy(), SIGH.numpy(), W_out.detach().numpy(), Q.numpy()[:, H:]
         leak = GX_np.dtype.type(1.0 - a)
         for t in range(L - 1, -1, -1):
             _state_gradient(t, Q_fb, G_S, g_state, FEEDBACK_SLICE.start)
             step_batch_backward(S_np[t], E_np[t], g_state, g_prev, g_e_arm, ctx.params)
-            _hidden_gradient(t, g_e_arm, G_E, E_np, G_H, W_out_np, Q_np, SIG_np, GX_np, GR_np, leak)
+            _hidden_gradient(t, g_e_arm, G_E, E_np, G_H, g_h is not None, g_mean, g_sig_mean, SIGH_np, W_out_np,
+                             Q_np, SIG_np, GX_np, GR_np, leak)
             torch.mm(GX[t], W_in, out=Q)
             g_state, g_prev = g_prev, g_state
         # weight gradients, one matmul each over all (L+1) B rows; the padding rows are zero
         gx, gr, z = GX.reshape(-1, H), GR.reshape(-1, M), Z.reshape(-1, H + FEEDBACK_SIZE)
         g_W_in = a * (z.T @ gx).T  # (H, H+OBS): [W_rec | W_fb]; MKL is faster this way round than gx.T @ z
-        return (GX[:L].transpose(0, 1), g_W_in[:, H:], g_W_in[:, :H], gr.T @ z[:, :H], gr.sum(0),
-                None, None, None)
+        return GX[:L], g_W_in[:, H:], g_W_in[:, :H], gr.T @ z[:, :H], gr.sum(0), None, None, None
 
 
 def fused_closed_loop(drive: torch.Tensor, W_fb: torch.Tensor, W_rec: torch.Tensor, W_out: torch.Tensor,
                       b_out: torch.Tensor, alpha: float, state0: torch.Tensor, arm_params: np.ndarray):
-    """Run the closed loop; returns (states (B, L, 42), h (B, L, H), excitations (B, L, 6), feedback (B, L, 14)).
+    """Run the closed loop on a time-major ``drive`` (L, B, H).
+
+    Returns ``(states, hidden, excitations, feedback, hidden_mean, hidden_sigmoid_mean)``: states
+    (B, L+1, 42) with the reset state first, hidden (B, L+1, H) with h_{-1} = 0 first, excitations
+    (B, L, 6), feedback (B, L, 14), and the rate statistics of the module docstring, a scalar and
+    (H,). The first three are views of time-major buffers (strided, not contiguous).
 
     Differentiable with respect to ``drive``, ``W_fb`` (H, 14), ``W_rec`` (H, H), ``W_out`` (6, H)
     and ``b_out`` (6,); ``state0`` is the arm's reset state and the feedback is an output without a
