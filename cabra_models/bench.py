@@ -104,6 +104,19 @@ def _confined(flush_denormal: bool | None = None):
     return wrap
 
 
+def _page_faults(fn, calls: int = 2) -> float:
+    """Minor page faults per call of ``fn`` (after a warm-up call): the fresh memory it touches,
+    4 KiB a fault. On a VM each costs microseconds, so a loop that frees and reallocates its large
+    buffers every iteration pays for them again and again."""
+    import resource
+
+    fn()
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(calls):
+        fn()
+    return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / calls
+
+
 def _best_of(fn, repeats: int) -> tuple[float, float]:
     fn()  # warm-up (compilation, allocator)
     times = []
@@ -210,6 +223,7 @@ def bench_teacher(batch: int = 32, movement_steps: int = 260, delay_steps: int =
         opt.step()
 
     res["fused_fwd_bwd"] = _best_of(iteration(True), repeats)
+    res["page_faults"] = (_page_faults(iteration(True)),) * 2
     res["optimizer"] = _best_of(optimizer_only, repeats)
     res["eager_fwd_bwd"] = _best_of(iteration(False), max(2, repeats // 2))
     arm, U = teacher.arm, last["u"].numpy()
@@ -266,6 +280,8 @@ def _report_teacher(res: dict[str, tuple[float, float]], batch: int, threads: in
     print(f"        of which the noise draws         {res['noise'][0] * 1e3:8.1f} ms"
           "   (two torch.randn, the training's generator)")
     print(f"    optimizer (clip + Adam)              {res['optimizer'][0] * 1e3:8.1f} ms")
+    print(f"  page faults per iteration              {res['page_faults'][0]:8.0f}      "
+          f"({res['page_faults'][0] * 4 / 1024:.0f} MiB of fresh memory)")
     eager = res["eager_fwd_bwd"][0] + res["optimizer"][0]
     print(f"  plain-torch reference, whole iteration {eager * 1e3:8.1f} ms   ({eager / fused:.2f}x the fused path)")
     print(_goal_line("teacher", fused))
@@ -332,6 +348,8 @@ def bench_student(batch: int = 32, steps: int = 300, threads: int = 2, repeats: 
 
     out = {impl: _best_of(lambda: iteration(impl), repeats) for impl in impls}
     out["parts"] = {k: statistics.median(v) for k, v in parts.items()}
+    if "fused" in impls:
+        out["page_faults"] = _page_faults(lambda: iteration("fused"), calls=1)
     return out
 
 
@@ -490,6 +508,8 @@ def main(argv: list[str] | None = None) -> None:
             print(f"  {impl:9s} decoder: best {res[impl][0]:.3f} s, median {res[impl][1]:.3f} s")
         print(f"  fused / reference: {res['reference'][0] / res['fused'][0]:.2f}x faster (best of {args.repeats})")
         print("  fused iteration, median parts: " + ", ".join(f"{k} {v:.3f} s" for k, v in res["parts"].items()))
+        print(f"  fused iteration, page faults: {res['page_faults']:.0f} "
+              f"({res['page_faults'] * 4 / 1024:.0f} MiB of fresh memory)")
         if not args.no_adapters and (args.batch, args.steps) == (32, 300):
             print(_goal_line("student", res["fused"][0]))
     elif args.what == "adapters":

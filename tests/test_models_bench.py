@@ -33,7 +33,23 @@ def test_adapter_layouts_agree_and_count_their_arithmetic():
 
 def test_teacher_bench_splits_an_iteration_into_named_parts(capsys):
     res = bench.bench_teacher(batch=2, movement_steps=6, delay_steps=2, repeats=1)
-    assert {"fused_fwd_bwd", "optimizer", "eager_fwd_bwd", "plant", "closed_loop", "noise", "steps"} <= set(res)
-    assert all(best > 0 for best, _ in (res[k] for k in res if k != "steps"))
+    assert {"fused_fwd_bwd", "optimizer", "eager_fwd_bwd", "plant", "closed_loop", "noise", "steps",
+            "page_faults"} <= set(res)
+    assert all(best > 0 for best, _ in (res[k] for k in res if k not in ("steps", "page_faults")))
+    assert res["page_faults"][0] >= 0
     bench._report_teacher(res, batch=2, threads=1)
-    assert "of which the noise draws" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "of which the noise draws" in out and "page faults per iteration" in out
+
+
+def test_page_faults_count_the_fresh_memory_a_call_touches():
+    import mmap
+
+    def touch_fresh_4mib():  # an anonymous mapping is fresh memory every time: 1024 pages of 4 KiB
+        m = mmap.mmap(-1, 4 << 20)
+        for offset in range(0, 4 << 20, 4096):
+            m[offset] = 1
+        m.close()
+
+    assert bench._page_faults(touch_fresh_4mib) >= 1000
+    assert bench._page_faults(lambda: None) < 100

@@ -53,7 +53,8 @@ other files.
 
 Arrays are time-major inside (each step's block is contiguous) with one padding step, so that
 each weight gradient is one matmul over all (L+1) B rows: ``X`` holds ``x_{-1} = 0`` at index 0
-and step t at t+1, ``Z`` holds ``z_t`` at t (so ``Z[:, :, :H]`` is ``hidden``, zero first) and
+and step t at t+1 (after the loop, its sigmoid, softplus' derivative: all the reverse pass needs of
+it, in place rather than in a second buffer), ``Z`` holds ``z_t`` at t (so ``Z[:, :, :H]`` is ``hidden``, zero first) and
 ``S`` the reset state at 0 and ``state_t`` at t+1; the reverse-time gradient ``GX`` holds step t
 at t and its terminal condition ``gx_L = 0`` at L, ``GR`` step t at t+1 (beside ``h_t`` in ``Z``)
 and zero at 0. The drive and its gradient are time-major; the other outputs are batch-major
@@ -153,7 +154,8 @@ class _FusedClosedLoop(torch.autograd.Function):
             raise NonFiniteExcitation(f"the network produced {bad} non-finite muscle excitation(s)")
         hidden = Z[:, :, :H]  # (L+1, B, H), h_{-1} = 0 first
         SIGH = torch.sigmoid(hidden)
-        ctx.arrays = (X, Z, S, E, SIGH)
+        SIG = X.sigmoid_()  # all the reverse pass needs of x: softplus' derivative, in X's buffer
+        ctx.arrays = (SIG, Z, S, E, SIGH)
         ctx.alpha, ctx.params = alpha, params
         ctx.save_for_backward(W_fb, W_rec, W_out)
         ctx.set_materialize_grads(False)
@@ -165,13 +167,12 @@ class _FusedClosedLoop(torch.autograd.Function):
     @staticmethod
     def backward(ctx, g_states, g_h, g_e, g_fb, g_hidden_mean, g_sigmoid_mean):
         W_fb, W_rec, W_out = ctx.saved_tensors
-        X, Z, S, E, SIGH = ctx.arrays
+        SIG, Z, S, E, SIGH = ctx.arrays
         ctx.arrays = None
-        L1, B, H = X.shape
+        L1, B, H = SIG.shape
         L, M = L1 - 1, W_out.shape[0]
-        a, dt = ctx.alpha, X.dtype
+        a, dt = ctx.alpha, SIG.dtype
         W_in = torch.cat([a * W_rec.detach(), a * W_fb.detach()], 1)  # (H, H+OBS)
-        SIG = torch.sigmoid(X)  # softplus' derivative, all steps at once
         GX = torch.empty(L + 1, B, H, dtype=dt)  # GX[t] = dL/dx_t
         GX[L] = 0
         GR = torch.empty(L + 1, B, M, dtype=dt)  # GR[t+1] = dL/dr_t
