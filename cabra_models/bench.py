@@ -71,7 +71,26 @@ def machine() -> str:
         pass
     return (f"machine: {model}, {os.cpu_count()} cores, bfloat16 matmul "
             f"{'native' if bf16_matmul_supported() else 'not native'}, float32 matmul {matmul_rate():.0f} GMAC/s "
-            f"at one thread, load average {os.getloadavg()[0]:.2f}, torch {torch.__version__}")
+            f"at one thread, a page fault {page_fault_cost() * 1e6:.1f} us, load average {os.getloadavg()[0]:.2f}, "
+            f"torch {torch.__version__}")
+
+
+def page_fault_cost(mib: int = 16, repeats: int = 5) -> float:
+    """Seconds to fault in one fresh 4 KiB page (an anonymous mapping touched page by page, best of
+    ``repeats``): what each page of fresh memory a training iteration allocates costs it, beside
+    :func:`_page_faults`' count. A few tenths of a microsecond on bare metal, more on a VM."""
+    import mmap
+
+    size, pages = mib << 20, (mib << 20) // 4096
+
+    def touch():
+        m = mmap.mmap(-1, size)
+        view = memoryview(m)
+        view[::4096] = b"\1" * pages
+        view.release()
+        m.close()
+
+    return _best_of(touch, repeats)[0] / pages
 
 
 def matmul_rate(m: int = 9600, k: int = 256, n: int = 1024, repeats: int = 5) -> float:

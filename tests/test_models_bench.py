@@ -17,7 +17,11 @@ def test_goal_lines_say_met_only_on_the_right_side_of_each_bound():
 def test_machine_line_names_cores_bfloat16_and_load():
     line = bench.machine()
     assert f"{os.cpu_count()} cores" in line and "bfloat16 matmul" in line and "load average" in line
-    assert "GMAC/s at one thread" in line
+    assert "GMAC/s at one thread" in line and "a page fault" in line
+
+
+def test_page_fault_cost_is_a_positive_time_per_page():
+    assert 0 < bench.page_fault_cost(mib=1, repeats=1) < 1e-3
 
 
 def test_matmul_rate_is_a_positive_rate_of_the_shape_given():
