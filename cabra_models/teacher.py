@@ -128,9 +128,9 @@ class Teacher(nn.Module):
         B, L, _ = u_task.shape
         H, a = cfg.n_hidden, cfg.alpha
         W_fb = self.W_in[:, N_TASK_INPUTS:]
-        # alpha times everything that does not depend on the closed loop, for all steps at once;
-        # alpha scales the small weights rather than the (B, L, H) result, and the noise adds in place
-        # time-major (L, B, H), as the fused loop reads it; the noise is drawn batch-major as ever
+        # alpha times everything that does not depend on the closed loop, for all steps at once and
+        # time-major (L, B, H), as the fused loop reads it; alpha scales the small weights rather
+        # than the result, and the noise (drawn batch-major, the training's draws) adds in place
         W_in_a = a * self.W_in  # (H, 28)
         drive = u_task.transpose(0, 1) @ W_in_a[:, :N_TASK_INPUTS].T  # (L, B, H)
         drive.add_(a * self.b)
