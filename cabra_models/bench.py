@@ -124,12 +124,11 @@ def _confined(flush_denormal: bool | None = None):
 
 
 def _page_faults(fn, calls: int = 2) -> float:
-    """Minor page faults per call of ``fn`` (after a warm-up call): the fresh memory it touches,
-    4 KiB a fault. On a VM each costs microseconds, so a loop that frees and reallocates its large
-    buffers every iteration pays for them again and again."""
+    """Minor page faults per call of ``fn``, already warm (after :func:`_best_of`): the fresh
+    memory it touches, 4 KiB a fault. On a VM each costs microseconds, so a loop that frees and
+    reallocates its large buffers every iteration pays for them again and again."""
     import resource
 
-    fn()
     before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     for _ in range(calls):
         fn()
@@ -365,10 +364,12 @@ def bench_student(batch: int = 32, steps: int = 300, threads: int = 2, repeats: 
             for name, a, b in zip(("encoder forward", "decoder forward", "losses + backward", "optimizer"), t, t[1:]):
                 parts.setdefault(name, []).append(b - a)
 
-    out = {impl: _best_of(lambda: iteration(impl), repeats) for impl in impls}
+    out = {}
+    for impl in impls:
+        out[impl] = _best_of(lambda: iteration(impl), repeats)
+        if impl == "fused":  # while the fused iteration is warm
+            out["page_faults"] = _page_faults(lambda: iteration("fused"), calls=1)
     out["parts"] = {k: statistics.median(v) for k, v in parts.items()}
-    if "fused" in impls:
-        out["page_faults"] = _page_faults(lambda: iteration("fused"), calls=1)
     return out
 
 

@@ -57,3 +57,10 @@ def test_page_faults_count_the_fresh_memory_a_call_touches():
 
     assert bench._page_faults(touch_fresh_4mib) >= 1000
     assert bench._page_faults(lambda: None) < 100
+
+
+def test_student_bench_times_both_decoders_and_counts_the_fused_iterations_page_faults():
+    res = bench.bench_student(batch=2, steps=8, threads=1, repeats=1)
+    assert set(res) == {"fused", "reference", "parts", "page_faults"}
+    assert res["fused"][0] > 0 and res["reference"][0] > 0 and res["page_faults"] >= 0
+    assert set(res["parts"]) == {"encoder forward", "decoder forward", "losses + backward", "optimizer"}

@@ -118,7 +118,7 @@ def _time_major(g: torch.Tensor | None, shape: tuple[int, ...], dtype: torch.dty
     """A batch-major (B, L, n) gradient as a contiguous time-major (L, B, n) array; zeros of the
     time-major ``shape`` where the output got no gradient (None)."""
     if g is None:
-        return np.zeros(shape, dtype=torch.empty(0, dtype=dtype).numpy().dtype)
+        return torch.zeros(shape, dtype=dtype).numpy()
     return g.detach().transpose(0, 1).contiguous().numpy()
 
 
