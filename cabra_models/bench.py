@@ -18,9 +18,14 @@
 
 ``python -m cabra_models.bench adapters``
     one decoder step of the adapter bank (two slots, batch 32, H=256, K=10, five codes per slot:
-    the phase mask) in three layouts, equal to 1e-5: one matmul per code block (the fused
-    decoder's), both slots' blocks merged, and one padded ``bmm`` over the codes; microseconds per
-    step, the multiply-adds each does (padding included) and the adapter weights a step reads.
+    the phase mask) in three layouts, equal to 1e-5: one product per code block (the fused
+    decoder's, in numpy's BLAS), both slots' blocks merged (the same), and one padded torch
+    ``bmm`` over the codes; microseconds per step, the multiply-adds each does (padding included)
+    and the adapter weights a step reads.
+
+``python -m cabra_models.bench ops``
+    torch against numpy on what the fused loops hand to numpy (:mod:`cabra_models._kernels.numpy_ops`):
+    tanh at the decoder step's and the code gradient's shapes, and products of a few rows.
 
 ``python -m cabra_models.bench sweep``
     two student-iteration jobs side by side (one thread each, the way a sweep trains two students on
@@ -381,25 +386,26 @@ def bench_adapters(batch: int = 32, hidden: int = 256, n_codes: int = 10, thread
     "mmac": multiply-adds (millions, padding included)}}`` and ``"weights_mb"``, the adapter
     weights a step reads. Codes: slot 0 from the first half of the bank, slot 1 from the second
     (the phase mask), uniform over the batch rows."""
+    from cabra_models._kernels.numpy_ops import mm_into, one_blas_thread, tanh_
     from cabra_models._kernels.student_decoder import _code_blocks
 
     B, H, K = batch, hidden, n_codes
     gen = torch.Generator().manual_seed(0)
     codes = torch.stack([torch.randint(0, K // 2, (B,), generator=gen),
                          torch.randint(K // 2, K, (B,), generator=gen)], 1)
-    W_in_T = (torch.randn(K, H, H, generator=gen) / H ** 0.5).transpose(1, 2)  # the decoder's views
-    W_out_T = (torch.randn(K, H, H, generator=gen) / H ** 0.5).transpose(1, 2)
+    W_in_T = (torch.randn(K, H, H, generator=gen) / H ** 0.5).transpose(1, 2).contiguous()  # as the decoder's
+    W_out_T = (torch.randn(K, H, H, generator=gen) / H ** 0.5).transpose(1, 2).contiguous()
     h = torch.randn(B, H, generator=gen)
     outs = {name: torch.empty(2 * B, H) for name in ("per code", "slots merged", "padded bmm")}
     u, d = torch.empty(2 * B, H), torch.empty(2 * B, H)
 
-    def blockwise(perm, blocks, rows, out):  # rows sorted by code: one mm per code each way
+    def blockwise(perm, blocks, rows, out):  # rows sorted by code: one product per code each way
         hs = h.index_select(0, rows)
         for code, a, b in blocks:
-            torch.mm(hs[a:b], W_in_T[code], out=u[a:b])
-        u[:rows.numel()].tanh_()
+            mm_into(hs[a:b], W_in_T[code], u[a:b])
+        tanh_(u[:rows.numel()])
         for code, a, b in blocks:
-            torch.mm(u[a:b], W_out_T[code], out=d[a:b])
+            mm_into(u[a:b], W_out_T[code], d[a:b])
         out.index_copy_(0, perm, d[:rows.numel()])
 
     slots = [_code_blocks(codes[:, s]) for s in range(2)]
@@ -432,13 +438,49 @@ def bench_adapters(batch: int = 32, hidden: int = 256, n_codes: int = 10, thread
     layouts = {"per code": (per_code, 2 * B), "slots merged": (slots_merged, 2 * B),
                "padded bmm": (padded_bmm, len(present) * width)}
     res: dict = {}
-    for name, (fn, rows) in layouts.items():
-        res[name] = {"us": _best_of(fn, repeats)[1] * 1e6, "mmac": 2 * rows * H * H / 1e6}
+    with one_blas_thread():
+        for name, (fn, rows) in layouts.items():
+            res[name] = {"us": _best_of(fn, repeats)[1] * 1e6, "mmac": 2 * rows * H * H / 1e6}
     ref = outs["per code"]
     for name in ("slots merged", "padded bmm"):
         if not torch.allclose(outs[name], ref, atol=1e-5):
             raise AssertionError(f"adapter layout {name!r} differs from the per-code one")
     res["weights_mb"] = 2 * len(present) * H * H * 4 / 1e6
+    return res
+
+
+@_confined()
+def bench_ops(threads: int = 1, repeats: int = 200, sizes: dict | None = None) -> dict[str, dict[str, float]]:
+    """torch against numpy on the operations :mod:`cabra_models._kernels.numpy_ops` hands to numpy,
+    at the fused loops' shapes: ``{case: {"torch_us": ..., "numpy_us": ...}}`` (medians, each
+    result checked equal to 1e-5). ``sizes`` replaces the shapes (for tests)."""
+    from cabra_models._kernels.numpy_ops import mm_into, one_blas_thread, tanh_into
+
+    sizes = sizes or {"tanh (32, 256): a decoder step's": (32, 256),
+                      "tanh (4096, 1280): a code-gradient chunk's": (4096, 1280),
+                      "(6, 256) x (256, 256): an adapter block's": (6, 256, 256),
+                      "(11, 256) x (256, 256): an adapter block's": (11, 256, 256),
+                      "(32, 256) x (256, 6): the readouts'": (32, 256, 6),
+                      "(32, 6) x (6, 256): readout reverse, in torch": (32, 6, 256),
+                      "(32, 14) x (14, 256): feedback, in torch": (32, 14, 256),
+                      "(32, 256) x (256, 1024): the LSTM's, in torch": (32, 256, 1024)}
+    gen = torch.Generator().manual_seed(0)
+    res = {}
+    with one_blas_thread():
+        for name, shape in sizes.items():
+            if len(shape) == 2:
+                x, out_t, out_n = torch.randn(*shape, generator=gen), torch.empty(shape), torch.empty(shape)
+                ours = functools.partial(torch.tanh, x, out=out_t)
+                theirs = functools.partial(tanh_into, x, out_n)
+            else:
+                m, k, n = shape
+                a, b = torch.randn(m, k, generator=gen), torch.randn(k, n, generator=gen) / k ** 0.5
+                out_t, out_n = torch.empty(m, n), torch.empty(m, n)
+                ours = functools.partial(torch.mm, a, b, out=out_t)
+                theirs = functools.partial(mm_into, a, b, out_n)
+            res[name] = {"torch_us": _best_of(ours, repeats)[1] * 1e6, "numpy_us": _best_of(theirs, repeats)[1] * 1e6}
+            if not torch.allclose(out_t, out_n, rtol=1e-5, atol=1e-6):
+                raise AssertionError(f"{name}: numpy's result differs from torch's")
     return res
 
 
@@ -510,6 +552,9 @@ def main(argv: list[str] | None = None) -> None:
     p = sub.add_parser("adapters", help="one decoder step of the adapter bank in three layouts")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--repeats", type=int, default=500)
+    p = sub.add_parser("ops", help="torch against numpy on the loops' tanh and small products")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--repeats", type=int, default=200)
     p = sub.add_parser("sweep", help="two student jobs side by side: plain processes against dask")
     p.add_argument("--iterations", type=int, default=8)
     args = parser.parse_args(argv)
@@ -539,6 +584,11 @@ def main(argv: list[str] | None = None) -> None:
         for name, r in res.items():
             print(f"  {name:13s} {r['us']:7.1f} us per step, {r['mmac']:5.1f} M multiply-adds, "
                   f"{1e3 * r['mmac'] / r['us']:5.1f} GMAC/s")
+    elif args.what == "ops":
+        print(f"torch against numpy, {args.threads} torch thread(s), numpy's BLAS at one; median microseconds:")
+        for name, r in bench_ops(args.threads, args.repeats).items():
+            print(f"  {name:44s} torch {r['torch_us']:8.1f}   numpy {r['numpy_us']:8.1f}   "
+                  f"({r['torch_us'] / r['numpy_us']:.2f}x)")
     elif args.what == "sweep":
         res = bench_sweep(args.iterations)
         base = res["plain processes"]

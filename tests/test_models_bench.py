@@ -64,3 +64,10 @@ def test_student_bench_times_both_decoders_and_counts_the_fused_iterations_page_
     assert set(res) == {"fused", "reference", "parts", "page_faults"}
     assert res["fused"][0] > 0 and res["reference"][0] > 0 and res["page_faults"] >= 0
     assert set(res["parts"]) == {"encoder forward", "decoder forward", "losses + backward", "optimizer"}
+
+
+def test_ops_bench_times_torch_and_numpy_on_each_case():
+    sizes = {"tanh": (3, 5), "product": (2, 4, 3)}
+    res = bench.bench_ops(repeats=1, sizes=sizes)
+    assert set(res) == set(sizes)
+    assert all(r["torch_us"] > 0 and r["numpy_us"] > 0 for r in res.values())

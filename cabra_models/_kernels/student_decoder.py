@@ -34,6 +34,10 @@ AVX512-BF16) they run with bfloat16 operands and float32 accumulation (``grad_bf
 default where supported): about 7x faster here, with relative errors near 4e-3 per entry, well
 below the minibatch noise of the gradient. The reverse loop through time, which compounds over
 hundreds of steps, and all of float64 stay exact.
+
+Inside the loops, the adapters' products (a few rows each), the readout's and every tanh run in
+numpy (:mod:`cabra_models._kernels.numpy_ops`), which on this project's CPUs does them faster
+than torch; float32 rounding only.
 """
 from __future__ import annotations
 
@@ -45,6 +49,7 @@ import numpy as np
 import torch
 
 from cabra_models._kernels.arm_physics import step_batch, step_batch_backward
+from cabra_models._kernels.numpy_ops import mm_into, one_blas_thread, tanh_, tanh_into
 from cabra_models.arm import FEEDBACK_SLICE, STATE_SIZE, NonFiniteExcitation
 
 __all__ = ["bf16_matmul_supported", "decoder_options", "fused_decoder"]
@@ -103,6 +108,7 @@ def _code_blocks(codes: torch.Tensor) -> tuple[torch.Tensor, list[tuple[int, int
 
 class _FusedDecoder(torch.autograd.Function):
     @staticmethod
+    @one_blas_thread()
     def forward(ctx, pre, W_fb, A, gate_bias, W_hh_T, W_r, b_r, w, adapter_in, adapter_out,
                 codes, seg_weight, valid, state0, params, accumulate, record_core, code_grad_tol, grad_bf16):
         B, L, H = pre.shape
@@ -124,8 +130,9 @@ class _FusedDecoder(torch.autograd.Function):
         FB = torch.empty(n_keep, B, FEEDBACK_SLICE.stop - FEEDBACK_SLICE.start, dtype=dt)
         # adapters: each slot's rows sorted by code; u and D kept in that order
         blocks = [_code_blocks(codes[:, s]) for s in range(n_slots)]
-        W_in_T = adapter_in.detach().transpose(1, 2) if n_slots else None  # (K, H_in, H_out)
-        W_out_T = adapter_out.detach().transpose(1, 2) if n_slots else None
+        # contiguous for numpy's BLAS (mm_into), which copies a transposed operand at every call
+        W_in_T = adapter_in.detach().transpose(1, 2).contiguous() if n_slots else None  # (K, H_in, H_out)
+        W_out_T = adapter_out.detach().transpose(1, 2).contiguous() if n_slots else None
         W_ACT = (torch.gather(w.detach(), 2, codes[:, None, :].expand(B, L, n_slots)).transpose(0, 1).contiguous()
                  if n_slots else None)  # (L, B, slots): weights of the selected codes
         U = [torch.empty(n_keep, B, H, dtype=dt) for _ in range(n_slots)]  # sorted rows
@@ -144,26 +151,27 @@ class _FusedDecoder(torch.autograd.Function):
             gates = torch.addmm(bias, a1, A).addmm_(ht, W_hh_T)
             act = ACT[k]
             torch.sigmoid(gates, out=act)
-            torch.tanh(gates[:, 2 * H:3 * H], out=act[:, 2 * H:3 * H])
+            tanh_into(gates[:, 2 * H:3 * H], act[:, 2 * H:3 * H])
             i, f, g, o = act[:, :H], act[:, H:2 * H], act[:, 2 * H:3 * H], act[:, 3 * H:]
             c = torch.addcmul(i * g, f, c, out=C[k])
-            tc = torch.tanh(c, out=TC[k])
+            tc = tanh_into(c, TC[k])
             h = torch.mul(o, tc, out=HC[t if HC.shape[0] == L else k])
             new = (ht if accumulate else h).clone() if n_slots else h.clone()
             for s, (perm, blk) in enumerate(blocks):
                 hs = h.index_select(0, perm)
                 u = U[s][k]
                 for code, a, b in blk:
-                    torch.mm(hs[a:b], W_in_T[code], out=u[a:b])
-                u.tanh_()
+                    mm_into(hs[a:b], W_in_T[code], u[a:b])
+                tanh_(u)
                 for code, a, b in blk:
-                    torch.mm(u[a:b], W_out_T[code], out=d_sorted[a:b])
+                    mm_into(u[a:b], W_out_T[code], d_sorted[a:b])
                 Ds = D[s][k]
                 Ds.index_copy_(0, perm, d_sorted)
                 new.addcmul_(W_ACT[t, :, s:s + 1], Ds)
             HT[t] = new
             ht = HT[t]
-            torch.sigmoid(torch.addmm(br, ht, W_rT), out=E[t])
+            mm_into(ht, W_rT, E[t])  # numpy's BLAS: the faster at (B, H) x (H, 6), as for the adapters
+            torch.sigmoid(E[t].add_(br), out=E[t])
             bad += step_batch(state.numpy(), E[t].numpy(), S_np[t], params)
             state = S[t]
         if bad:
@@ -177,6 +185,7 @@ class _FusedDecoder(torch.autograd.Function):
         return bm(S), bm(HT), bm(E), core
 
     @staticmethod
+    @one_blas_thread()
     def backward(ctx, g_S, g_HT, g_E, g_HC):
         W_fb, A, W_hh_T, W_r, adapter_in, adapter_out, codes, seg_weight, valid, state0 = ctx.saved_tensors
         PRE, A1, ACT, C, TC, HC, HT, E, S, FB, U, D, W_ACT, blocks = ctx.arrays
@@ -229,11 +238,11 @@ class _FusedDecoder(torch.autograd.Function):
                 torch.mul(g_ht.index_select(0, perm), W_ACT[t, :, s].index_select(0, perm)[:, None], out=gd)
                 gp = GPRE[s][t]
                 for code, a, b in blk:
-                    torch.mm(gd[a:b], W_out[code], out=gp[a:b])
+                    mm_into(gd[a:b], W_out[code], gp[a:b])
                 u = U[s][t]
                 gp.mul_(1.0 - u * u)
                 for code, a, b in blk:
-                    torch.mm(gp[a:b], W_in[code], out=g_hs[a:b])
+                    mm_into(gp[a:b], W_in[code], g_hs[a:b])
                 g_h.index_add_(0, perm, g_hs)
             act = ACT[t]
             i, f, g, o = act[:, :H], act[:, H:2 * H], act[:, 2 * H:3 * H], act[:, 3 * H:]
@@ -302,9 +311,9 @@ def _code_gradient(HC, GDELTA, GW_SEL, codes, seg_weight, valid, W_in, W_out, to
         out = grad.view(L * B, K)
         for a in range(0, rows.numel(), chunk):
             r = rows[a:a + chunk]
-            u = torch.tanh(mm(h.index_select(0, r), W_in_cat))
+            u = tanh_(mm(h.index_select(0, r), W_in_cat))
             gw = mm(g.index_select(0, r), W_out_cat)
-            out[r[:, None], ks[None, :]] = (u * gw).view(-1, ks.numel(), H).sum(-1)
+            out[r[:, None], ks[None, :]] = u.mul_(gw).view(-1, ks.numel(), H).sum(-1)
     # the selected codes' terms, exact at every step
     sel = codes[None].expand(L, -1, -1)  # (L, B, slots)
     grad.scatter_(2, sel, GW_SEL[:, :, :codes.shape[1]])
