@@ -290,6 +290,17 @@ def bench_teacher(batch: int = 32, movement_steps: int = 260, delay_steps: int =
     return res
 
 
+def teacher_arithmetic(batch: int = 32, steps: int = 385, hidden: int = 256, feedback: int = 14) -> float:
+    """GMAC of one teacher iteration's matrix products: per step and row, the RNN's
+    (H + feedback) x H product forward, its transpose in the reverse loop and its share of the
+    weight gradient (the readout's, with 6 outputs, left out).
+
+    >>> teacher_arithmetic(batch=1, steps=1, hidden=2, feedback=1)
+    1.8e-08
+    """
+    return 3 * batch * steps * hidden * (hidden + feedback) / 1e9
+
+
 def _report_teacher(res: dict[str, tuple[float, float]], batch: int, threads: int) -> None:
     L = int(res["steps"][0])
     fused = res["fused_fwd_bwd"][0] + res["optimizer"][0]
@@ -307,6 +318,10 @@ def _report_teacher(res: dict[str, tuple[float, float]], batch: int, threads: in
           f"({res['page_faults'][0] * 4 / 1024:.0f} MiB of fresh memory)")
     eager = res["eager_fwd_bwd"][0] + res["optimizer"][0]
     print(f"  plain-torch reference, whole iteration {eager * 1e3:8.1f} ms   ({eager / fused:.2f}x the fused path)")
+    work, rate = teacher_arithmetic(batch, L), matmul_rate()
+    floor = work / rate / threads + res["noise"][0] + res["plant"][0]
+    print(f"  arithmetic: {work:.2f} GMAC of RNN products, at {rate:.0f} GMAC/s a thread {work / rate / threads * 1e3:.1f} ms;"
+          f" with the noise draws and the plant above, a floor of {floor * 1e3:.1f} ms")
     print(_goal_line("teacher", fused))
 
 
@@ -330,6 +345,30 @@ def _report_plant(res: dict[str, tuple[float, float]], batch: int, steps: int, t
         print(f"  {label:<42} {best * 1e3:9.2f} ms ({median * 1e3:.2f}){ratio}")
     if ref is not None:
         print(_goal_line("plant", ref[0] / res["ours_steps_fwd_bwd"][0]))
+
+
+def student_arithmetic(batch: int = 32, steps: int = 300, hidden: int = 256, n_codes: int = 10) -> dict[str, float]:
+    """Multiply-adds (GMAC) of one student training iteration's matrix products, by where they run.
+
+    ``"float32"``: the encoder's LSTM (input and recurrent products, forward, and both gradients
+    backward: 6 B L H 4H) and the decoder's two loops through time (per step and row, forward and
+    again in reverse: the gates' two H x 4H products and each of the two slots' two H x H adapter
+    products). ``"after the loops"``: the decoder's weight gradients over all B L rows (the same
+    products once more) and the codes' gradient (per row, one slot's K/2 valid codes, two H x H
+    products each); bfloat16 where the CPU has the units (:mod:`cabra_models._kernels.student_decoder`).
+    The small products (readout, feedback, heads) are left out.
+
+    >>> a = student_arithmetic(batch=1, steps=1, hidden=1, n_codes=2)
+    >>> a["encoder LSTM"], a["decoder loops"], a["after the loops"]
+    (2.4e-08, 2.4e-08, 1.4e-08)
+    """
+    rows, H = batch * steps, hidden
+    per_row = 2 * H * 4 * H + 2 * 2 * H * H  # gates + two slots' adapters
+    encoder = 6 * rows * H * 4 * H
+    loops = 2 * rows * per_row
+    after = rows * per_row + rows * (n_codes // 2) * 2 * H * H
+    return {"encoder LSTM": encoder / 1e9, "decoder loops": loops / 1e9, "float32": (encoder + loops) / 1e9,
+            "after the loops": after / 1e9}
 
 
 @_confined(flush_denormal=True)  # as training does
@@ -575,6 +614,11 @@ def main(argv: list[str] | None = None) -> None:
         print("  fused iteration, median parts: " + ", ".join(f"{k} {v:.3f} s" for k, v in res["parts"].items()))
         print(f"  fused iteration, page faults: {res['page_faults']:.0f} "
               f"({res['page_faults'] * 4 / 1024:.0f} MiB of fresh memory)")
+        work, rate = student_arithmetic(args.batch, args.steps), matmul_rate()
+        print(f"  arithmetic: {work['float32']:.1f} GMAC in float32 (encoder LSTM {work['encoder LSTM']:.1f}, "
+              f"decoder loops {work['decoder loops']:.1f}), {work['after the loops']:.1f} after the loops "
+              f"(bfloat16 where native); the float32 part alone at {rate:.0f} GMAC/s a thread: "
+              f"{work['float32'] / rate:.2f} s on one thread, {work['float32'] / rate / 2:.2f} s on two")
         if not args.no_adapters and (args.batch, args.steps) == (32, 300):
             print(_goal_line("student", res["fused"][0]))
     elif args.what == "adapters":

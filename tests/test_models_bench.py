@@ -43,7 +43,16 @@ def test_teacher_bench_splits_an_iteration_into_named_parts(capsys):
     assert res["page_faults"][0] >= 0
     bench._report_teacher(res, batch=2, threads=1)
     out = capsys.readouterr().out
-    assert "of which the noise draws" in out and "page faults per iteration" in out
+    assert "of which the noise draws" in out and "page faults per iteration" in out and "a floor of" in out
+
+
+def test_arithmetic_counts_grow_with_the_work_they_count():
+    base = bench.student_arithmetic()
+    assert base["float32"] == base["encoder LSTM"] + base["decoder loops"]
+    double = bench.student_arithmetic(batch=64)
+    assert all(abs(double[k] - 2 * base[k]) < 1e-9 for k in base)
+    assert bench.student_arithmetic(n_codes=4)["after the loops"] < base["after the loops"]
+    assert abs(bench.teacher_arithmetic(steps=770) - 2 * bench.teacher_arithmetic()) < 1e-12
 
 
 def test_page_faults_count_the_fresh_memory_a_call_touches():
