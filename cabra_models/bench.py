@@ -98,10 +98,11 @@ def page_fault_cost(mib: int = 16, repeats: int = 5) -> float:
     return _best_of(touch, repeats)[0] / pages
 
 
+@functools.cache  # one reading per process, so the machine line and the floors quote the same rate
 def matmul_rate(m: int = 9600, k: int = 256, n: int = 1024, repeats: int = 5) -> float:
     """float32 GMAC per second of one (m, k) @ (k, n) product at one thread (the student's
     after-the-loop shape: all B L rows at once), best of ``repeats``: the machine's arithmetic
-    floor against which an iteration's time can be read."""
+    floor against which an iteration's time can be read. Measured once per process."""
     with torch_settings(threads=1):
         a, b = torch.randn(m, k), torch.randn(k, n)
         best = _best_of(lambda: a @ b, repeats)[0]
@@ -319,9 +320,10 @@ def _report_teacher(res: dict[str, tuple[float, float]], batch: int, threads: in
     eager = res["eager_fwd_bwd"][0] + res["optimizer"][0]
     print(f"  plain-torch reference, whole iteration {eager * 1e3:8.1f} ms   ({eager / fused:.2f}x the fused path)")
     work, rate = teacher_arithmetic(batch, L), matmul_rate()
-    floor = work / rate / threads + res["noise"][0] + res["plant"][0]
-    print(f"  arithmetic: {work:.2f} GMAC of RNN products, at {rate:.0f} GMAC/s a thread {work / rate / threads * 1e3:.1f} ms;"
-          f" with the noise draws and the plant above, a floor of {floor * 1e3:.1f} ms")
+    products = work / rate / threads
+    print(f"  arithmetic: {work:.2f} GMAC of RNN products, at {rate:.0f} GMAC/s a thread {products * 1e3:.1f} ms; "
+          f"with the noise draws and the plant above, a floor of "
+          f"{(products + res['noise'][0] + res['plant'][0]) * 1e3:.1f} ms")
     print(_goal_line("teacher", fused))
 
 
@@ -499,7 +501,7 @@ def bench_ops(threads: int = 1, repeats: int = 200, sizes: dict | None = None) -
                       "tanh (4096, 1280): a code-gradient chunk's": (4096, 1280),
                       "(6, 256) x (256, 256): an adapter block's": (6, 256, 256),
                       "(11, 256) x (256, 256): an adapter block's": (11, 256, 256),
-                      "(32, 256) x (256, 6): the readouts'": (32, 256, 6),
+                      "(32, 256) x (256, 6): the student's readout": (32, 256, 6),
                       "(32, 6) x (6, 256): readout reverse, in torch": (32, 6, 256),
                       "(32, 14) x (14, 256): feedback, in torch": (32, 14, 256),
                       "(32, 256) x (256, 1024): the LSTM's, in torch": (32, 256, 1024)}
@@ -631,7 +633,7 @@ def main(argv: list[str] | None = None) -> None:
     elif args.what == "ops":
         print(f"torch against numpy, {args.threads} torch thread(s), numpy's BLAS at one; median microseconds:")
         for name, r in bench_ops(args.threads, args.repeats).items():
-            print(f"  {name:44s} torch {r['torch_us']:8.1f}   numpy {r['numpy_us']:8.1f}   "
+            print(f"  {name:46s} torch {r['torch_us']:8.1f}   numpy {r['numpy_us']:8.1f}   "
                   f"({r['torch_us'] / r['numpy_us']:.2f}x)")
     elif args.what == "sweep":
         res = bench_sweep(args.iterations)
