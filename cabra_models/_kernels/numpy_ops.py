@@ -3,12 +3,12 @@
 On the AMD EPYC CPUs this project is trained on, torch 2.13's CPU build is slow at both
 (``python -m cabra_models.bench ops`` times each pair on the machine at hand; one thread):
 
-* ``torch.tanh`` in float32: 38 us for one decoder step's (32, 256) block and 21 ms for a
-  code-gradient chunk's (4096, 1280), where numpy's SIMD tanh took 8 us and 3.5 ms, within 2 ulp
-  of the float64 value (``tests/test_numpy_ops.py``).
+* ``torch.tanh`` in float32: 22-38 us for one decoder step's (32, 256) block and 14-21 ms for a
+  code-gradient chunk's (4096, 1280), where numpy's SIMD tanh took 5-8 us and 2.2-3.5 ms, within
+  2 ulp of the float64 value (``tests/test_numpy_ops.py``).
 * The bundled MKL reports no instruction set for these CPUs (``MKL_VERBOSE=1``); an adapter
-  block's product, (6-11, 256) x (256, 256), took 17-27 us in torch and 14-19 us in numpy's
-  OpenBLAS; the readouts' (32, 256) x (256, 6), 18 against 8 us. The loops' other products
+  block's product, (6-11, 256) x (256, 256), took 15-35 us in torch and 10-25 us in numpy's
+  OpenBLAS; the student's readout, (32, 256) x (256, 6), 10-18 against 4-8 us. The loops' other products
   stay in torch, which was as fast or faster at them (the LSTM's (32, 256) x (256, 1024); the
   readout's reverse and the feedback layer, with 6 and 14 inner terms).
 
