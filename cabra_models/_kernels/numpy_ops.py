@@ -8,9 +8,9 @@ On the AMD EPYC CPUs this project is trained on, torch 2.13's CPU build is slow 
   2 ulp of the float64 value (``tests/test_numpy_ops.py``).
 * The bundled MKL reports no instruction set for these CPUs (``MKL_VERBOSE=1``); an adapter
   block's product, (6-11, 256) x (256, 256), took 15-35 us in torch and 10-25 us in numpy's
-  OpenBLAS; the student's readout, (32, 256) x (256, 6), 10-18 against 4-8 us. The loops' other products
-  stay in torch, which was as fast or faster at them (the LSTM's (32, 256) x (256, 1024); the
-  readout's reverse and the feedback layer, with 6 and 14 inner terms).
+  OpenBLAS; the student's readout, (32, 256) x (256, 6), 10-18 against 4-8 us. The loops' other
+  products stay in torch, which was as fast or faster at them (the LSTM's (32, 256) x (256, 1024);
+  the readout's reverse and the feedback layer, with 6 and 14 inner terms).
 
 The functions work on the tensors' memory through ``.numpy()``: CPU tensors without a graph, as
 inside an autograd node's forward and backward.
