@@ -349,7 +349,8 @@ def _report_plant(res: dict[str, tuple[float, float]], batch: int, steps: int, t
         print(_goal_line("plant", ref[0] / res["ours_steps_fwd_bwd"][0]))
 
 
-def student_arithmetic(batch: int = 32, steps: int = 300, hidden: int = 256, n_codes: int = 10) -> dict[str, float]:
+def student_arithmetic(batch: int = 32, steps: int = 300, hidden: int = 256, n_codes: int = 10,
+                       adapters: bool = True) -> dict[str, float]:
     """Multiply-adds (GMAC) of one student training iteration's matrix products, by where they run.
 
     ``"float32"``: the encoder's LSTM (input and recurrent products, forward, and both gradients
@@ -358,17 +359,19 @@ def student_arithmetic(batch: int = 32, steps: int = 300, hidden: int = 256, n_c
     products). ``"after the loops"``: the decoder's weight gradients over all B L rows (the same
     products once more) and the codes' gradient (per row, one slot's K/2 valid codes, two H x H
     products each); bfloat16 where the CPU has the units (:mod:`cabra_models._kernels.student_decoder`).
-    The small products (readout, feedback, heads) are left out.
+    The small products (readout, feedback, heads) are left out; ``adapters=False`` counts the
+    decoder without the bank (``bench student --no-adapters``).
 
     >>> a = student_arithmetic(batch=1, steps=1, hidden=1, n_codes=2)
     >>> a["encoder LSTM"], a["decoder loops"], a["after the loops"]
     (2.4e-08, 2.4e-08, 1.4e-08)
     """
     rows, H = batch * steps, hidden
-    per_row = 2 * H * 4 * H + 2 * 2 * H * H  # gates + two slots' adapters
+    bank = 2 * 2 * H * H if adapters else 0  # two slots' adapters
+    per_row = 2 * H * 4 * H + bank  # + the gates
     encoder = 6 * rows * H * 4 * H
     loops = 2 * rows * per_row
-    after = rows * per_row + rows * (n_codes // 2) * 2 * H * H
+    after = rows * per_row + (rows * (n_codes // 2) * 2 * H * H if adapters else 0)
     return {"encoder LSTM": encoder / 1e9, "decoder loops": loops / 1e9, "float32": (encoder + loops) / 1e9,
             "after the loops": after / 1e9}
 
@@ -616,7 +619,7 @@ def main(argv: list[str] | None = None) -> None:
         print("  fused iteration, median parts: " + ", ".join(f"{k} {v:.3f} s" for k, v in res["parts"].items()))
         print(f"  fused iteration, page faults: {res['page_faults']:.0f} "
               f"({res['page_faults'] * 4 / 1024:.0f} MiB of fresh memory)")
-        work, rate = student_arithmetic(args.batch, args.steps), matmul_rate()
+        work, rate = student_arithmetic(args.batch, args.steps, adapters=not args.no_adapters), matmul_rate()
         print(f"  arithmetic: {work['float32']:.1f} GMAC in float32 (encoder LSTM {work['encoder LSTM']:.1f}, "
               f"decoder loops {work['decoder loops']:.1f}), {work['after the loops']:.1f} after the loops "
               f"(bfloat16 where native); the float32 part alone at {rate:.0f} GMAC/s a thread: "

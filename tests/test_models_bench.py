@@ -52,6 +52,9 @@ def test_arithmetic_counts_grow_with_the_work_they_count():
     double = bench.student_arithmetic(batch=64)
     assert all(abs(double[k] - 2 * base[k]) < 1e-9 for k in base)
     assert bench.student_arithmetic(n_codes=4)["after the loops"] < base["after the loops"]
+    bare = bench.student_arithmetic(adapters=False)
+    assert bare["encoder LSTM"] == base["encoder LSTM"] and bare["decoder loops"] < base["decoder loops"]
+    assert bare["after the loops"] < base["after the loops"]
     assert abs(bench.teacher_arithmetic(steps=770) - 2 * bench.teacher_arithmetic()) < 1e-12
 
 
