@@ -159,7 +159,7 @@ def _parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("sweep", help="train recipes x seeds as independent jobs on dask.distributed")
     p.add_argument("--recipes", nargs="+", required=True,
-                   help="'shipped' (the shipped student's recipe) and/or ablation names (cabra_models.recipes)")
+                   help="'headline' (the shipped student's recipe) and/or ablation names (cabra_models.recipes)")
     p.add_argument("--seeds", nargs="+", type=int, default=[0])
     p.add_argument("--root", type=Path, required=True, help="sweep folder (one subfolder per job)")
     p.add_argument("--engine", choices=("local", "none"), default="local",
@@ -202,7 +202,7 @@ def _teacher_from(path: Path | None):
 
 
 def _student_from(path: Path | None):
-    """The shipped student, a shipped student's folder (``data/student_seeds/seed1``) or a training checkpoint."""
+    """The shipped student, a shipped student's folder (``data/student/seeds/seed1``) or a training checkpoint."""
     from cabra_models.shipped import load_student
     from cabra_models.training.student import load_student_checkpoint
 
@@ -500,13 +500,13 @@ def _print_ablations() -> None:
     from cabra_models.tasks import FULL_TASKS
     from cabra_models.transfer import TRANSFER_FILE, load_transfer, summarise
 
-    rows = {"shipped (no DIAYN)": shipped_info(STUDENT_DIR)}
+    rows = {"shipped (headline)": shipped_info(STUDENT_DIR)}
     rows.update({name: shipped_info(ABLATIONS_DIR / name) for name in ablation_names()})
-    loaders = {"shipped (no DIAYN)": load_student, "teacher": load_teacher,
+    loaders = {"shipped (headline)": load_student, "teacher": load_teacher,
                **{name: (lambda n=name: load_ablation(n)) for name in ablation_names()}}
     transfer: dict[str, dict] = {}
     stale: set[str] = set()  # transfer runs made with other weights than the ones shipped now
-    for path, rename in ((TRANSFER_FILE, {"student": "shipped (no DIAYN)", "teacher": "teacher"}),
+    for path, rename in ((TRANSFER_FILE, {"student": "shipped (headline)", "teacher": "teacher"}),
                          (DATA_DIR / "transfer" / "ablations.nc", {})):
         if path.exists():
             ds = load_transfer(path)

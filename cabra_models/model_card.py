@@ -23,7 +23,7 @@ from pathlib import Path
 
 from cabra_models.checkpoint import atomic_write_bytes
 
-__all__ = ["model_card", "training_command", "write_model_card"]
+__all__ = ["model_card", "recipe_of", "training_command", "write_model_card"]
 
 _WHAT = {
     "teacher": ("Lazzari et al.'s rule-conditioned leaky softplus RNN (`cabra_models.teacher.Teacher`), "
@@ -111,6 +111,51 @@ def lr_phases(train_rows: list[dict]) -> str:
     return ", ".join(parts)
 
 
+def recipe_of(model: dict) -> str | None:
+    """The name of the recipe in :mod:`cabra_models.recipes` whose model config is ``model``, or None.
+
+    >>> from cabra_models.recipes import recipe
+    >>> recipe_of(recipe("no-diayn")["model"])
+    'no-diayn'
+    """
+    from cabra_models.recipes import recipe, recipe_names
+
+    return next((name for name in recipe_names() if recipe(name)["model"] == model), None)
+
+
+def _recipe_section(model: dict) -> list[str]:
+    """The student's recipe by name, its one-command schedule, and where it departs from the paper."""
+    from cabra_models.recipes import DEPARTURES, recipe
+    from cabra_models.student import StudentConfig
+
+    name = recipe_of(model)
+    if name is None:
+        return ["This model's config is none of the recipes of `cabra_models.recipes`.", ""]
+    r = recipe(name)
+    lines = [f"Recipe `{name}` of `cabra_models.recipes`; its whole schedule as one command (add `--seed N`):", "",
+             "```bash", training_command("student", r["train"], r["model"]), "```", ""]
+    paper = dataclasses.asdict(StudentConfig(normalize_inputs=False))
+    changed = [k for k, v in model.items() if v != paper[k]]
+    if changed:
+        lines += ["Where it departs from the paper's student (the paper's values are `StudentConfig`'s defaults, "
+                  "but for `normalize_inputs`), and why:", "", "| field | ours | the paper's | why |", "|---|---|---|---|"]
+        for k in changed:
+            why = DEPARTURES[k][2] if k in DEPARTURES and DEPARTURES[k][0] == model[k] else \
+                f"the `{name}` recipe's change (`cabra_models.recipes.ABLATIONS`)"
+            lines.append(f"| `{k}` | {model[k]} | {paper[k]} | {why} |")
+        if name == "headline":
+            ours, theirs, why = DEPARTURES["schedule"]
+            lines.append(f"| schedule | {ours} | {theirs} | {why} |")
+        lines.append("")
+    return lines
+
+
+def _shown_name(folder: Path) -> str:
+    """``data/...`` for a folder under a ``data`` directory, else the folder's name."""
+    parts = folder.resolve().parts
+    return "/".join(parts[len(parts) - 1 - parts[::-1].index("data"):]) if "data" in parts else folder.name
+
+
 def _evaluation_table(kind: str, ev: dict) -> list[str]:
     if kind == "teacher":
         rows = ["| task | whole trial (m) | movement + hold (m) |", "|---|---|---|"]
@@ -133,12 +178,13 @@ def model_card(folder: str | Path) -> str:
     info = json.loads((folder / "config.json").read_text())
     manifest = json.loads((folder / "manifest.json").read_text())
     kind, model, train = info["kind"], info["config"], info.get("train_config", {})
-    name = f"data/{folder.name}" if folder.parent.name == "data" else f"data/{folder.parent.name}/{folder.name}"
+    name = _shown_name(folder)
     history = json.loads((folder / "history.json").read_text()) if (folder / "history.json").is_file() else {}
     lines = [f"# Model card: {kind} (`{name}`)", "", "## What it is", "", _WHAT[kind], ""]
     size = ", ".join(f"{k} {v}" for k, v in model.items() if k in ("n_hidden", "n_codes", "use_adapters",
                                                                    "residual_form", "phase_split"))
     loader = (f"load_ablation({folder.name!r})" if folder.parent.name == "ablations"
+              else f"load_student_seed({int(train['seed'])})" if name.startswith("data/student/seeds/")
               else f"load_{kind}({'' if name == f'data/{kind}' else repr(name)})")
     lines += [f"Architecture: {size}. Loaded with `cabra_models.shipped.{loader}`, which verifies the "
               "checksums below.", ""]
@@ -154,6 +200,8 @@ def model_card(folder: str | Path) -> str:
     phases = lr_phases(history.get("train", []))
     if phases:
         lines += [f"Learning rate over the whole run, from the logged training rows (`history.json`): {phases}.", ""]
+    if kind == "student":
+        lines += _recipe_section(model)
     lines += ["Model config: " + ", ".join(f"`{k}={v}`" for k, v in model.items()) + ".", ""]
     lines += ["## Data", ""]
     if kind == "teacher":

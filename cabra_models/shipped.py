@@ -16,7 +16,7 @@ from cabra_models.model_card import write_model_card
 from cabra_models.runtime import rng_preserved
 from cabra_models.teacher import Teacher, TeacherConfig
 
-__all__ = ["ABLATIONS_DIR", "DATA_DIR", "SEEDS_DIR", "STUDENT_DIR", "TEACHER_DIR", "ablation_names", "load_ablation",
+__all__ = ["ABLATIONS_DIR", "DATA_DIR", "STUDENT_DIR", "TEACHER_DIR", "ablation_names", "load_ablation",
            "load_student", "load_student_seed", "load_student_snapshot", "load_teacher", "student_seeds",
            "ship_student", "ship_teacher", "shipped_info", "student_snapshots"]
 
@@ -24,7 +24,7 @@ DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 TEACHER_DIR = DATA_DIR / "teacher"
 STUDENT_DIR = DATA_DIR / "student"
 ABLATIONS_DIR = DATA_DIR / "ablations"  # one student per folder, loaded by name (load_ablation)
-SEEDS_DIR = DATA_DIR / "student_seeds"  # the shipped recipe at other training seeds, seed<N>/ (load_student_seed)
+SEEDS = "seeds"  # a shipped student's recipe at other training seeds: <student>/seeds/seed<N>/ (student_seeds)
 #: float16 weights ship only if they move no task's held-out hand L1 by more than this (m)
 FLOAT16_TOLERANCE = 1e-4
 
@@ -145,8 +145,8 @@ def load_student(folder: str | Path = STUDENT_DIR):
     >>> student = load_student()
     >>> student.config.n_codes, student.training
     (10, False)
-    >>> round(shipped_info(STUDENT_DIR)["evaluation"]["mean"], 4)
-    0.0035
+    >>> student.config.diayn, round(shipped_info(STUDENT_DIR)["evaluation"]["mean"], 4)
+    (1.0, 0.0056)
     """
     from cabra_models.student import Student, StudentConfig
 
@@ -169,9 +169,9 @@ def load_student_snapshot(iteration: int, folder: str | Path = STUDENT_DIR):
 
     Example
     -------
-    >>> sorted(student_snapshots())
+    >>> sorted(student_snapshots(ABLATIONS_DIR / "no-diayn"))
     [1000]
-    >>> early = load_student_snapshot(1000)
+    >>> early = load_student_snapshot(1000, ABLATIONS_DIR / "no-diayn")
     """
     import torch
     from safetensors.torch import load_file
@@ -218,9 +218,10 @@ def load_ablation(name: str, folder: str | Path = ABLATIONS_DIR):
     return load_student(Path(folder) / name)
 
 
-def student_seeds(folder: str | Path = SEEDS_DIR) -> dict[int, Path]:
-    """Every shipped student of the shipped recipe, by training seed -> its folder: the shipped
-    student (``data/student``) under its own seed, the others from ``folder`` (``seed<N>/``).
+def student_seeds(folder: str | Path = STUDENT_DIR) -> dict[int, Path]:
+    """Every shipped student of one recipe, by training seed -> its folder: the student in
+    ``folder`` (default: the shipped ``data/student``) under its own seed, the others from
+    ``folder/seeds/seed<N>/``.
 
     A folder's name must agree with the seed its ``config.json`` was trained with.
 
@@ -229,9 +230,12 @@ def student_seeds(folder: str | Path = SEEDS_DIR) -> dict[int, Path]:
     >>> seeds = student_seeds()
     >>> seeds[0] == STUDENT_DIR
     True
+    >>> sorted(student_seeds(ABLATIONS_DIR / "no-diayn"))
+    [0, 1, 2]
     """
-    found = {int(shipped_info(STUDENT_DIR)["train_config"]["seed"]): STUDENT_DIR}
-    for sub in sorted(Path(folder).glob("seed*")) if Path(folder).is_dir() else []:
+    folder = Path(folder)
+    found = {int(shipped_info(folder)["train_config"]["seed"]): folder}
+    for sub in sorted((folder / SEEDS).glob("seed*")) if (folder / SEEDS).is_dir() else []:
         if not (sub / "manifest.json").is_file():
             continue
         seed = int(shipped_info(sub)["train_config"]["seed"])
@@ -243,8 +247,9 @@ def student_seeds(folder: str | Path = SEEDS_DIR) -> dict[int, Path]:
     return dict(sorted(found.items()))
 
 
-def load_student_seed(seed: int, folder: str | Path = SEEDS_DIR):
-    """The shipped recipe's student trained with ``seed`` (checksums verified); seed 0 is the shipped student.
+def load_student_seed(seed: int, folder: str | Path = STUDENT_DIR):
+    """The student of ``folder``'s recipe (default: the shipped student's) trained with ``seed``
+    (checksums verified); seed 0 is the student in ``folder`` itself.
 
     Example
     -------

@@ -35,7 +35,7 @@ Choices where the paper is silent
   too); "h~_t" (the manifold of the perturbed state the readout reads, not h_t). The numbers
   report lists each row's three ranks, for the shipped weights and for each shipped weight
   snapshot (``data/student/snapshots``, float16), i.e. each definition's rank against iteration.
-- The x axis is linear; our run is 1,800 iterations, the paper's 30,000.
+- The x axis is linear; our run is 6,750 iterations, the paper's 30,000.
 
 Examples
 --------
@@ -228,7 +228,7 @@ def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False, config: F
     >>> import tempfile
     >>> d = prepare(Path(tempfile.mkdtemp()), config=SMALL)
     >>> int(d["iteration"][-1])
-    1800
+    6750
     """
     from cabra_models.shipped import (STUDENT_DIR, TEACHER_DIR, load_student, load_student_snapshot, load_teacher,
                                       shipped_info, student_seeds, student_snapshots)

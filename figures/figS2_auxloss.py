@@ -1,11 +1,12 @@
 r"""Figure S2 (``fig:auxloss-ablation``): the auxiliary losses and transfer.
 
-Three students of one recipe but for the auxiliary losses, each put through the soft two-petal
-(350 steps) and butterfly (600 steps) transfer of Figure 6 (:mod:`figures.fig6_transfer`, same
-protocol, 5 initialisation seeds): the paper's full configuration (DIAYN on) at the shipped
-schedule's 1,800 iterations (``data/ablations/diayn``) and at 6,750 (``data/ablations/diayn-long``),
-the paper's "No DIAYN" (our shipped student, ``data/student``) and "No DIAYN, no exc" (also no
-excitation loss, ``data/ablations/no-diayn-no-exc``). The runs are not
+Students of one recipe but for the auxiliary losses and the schedule, each put through the soft
+two-petal (350 steps) and butterfly (600 steps) transfer of Figure 6 (:mod:`figures.fig6_transfer`,
+same protocol, 5 initialisation seeds): the paper's full configuration (DIAYN on), which is our
+shipped headline student (``data/student``, 6,750 iterations), the same recipe on the short
+schedule's 1,800 iterations (``data/ablations/short-schedule``), the paper's "No DIAYN"
+(``data/ablations/no-diayn``) and "No DIAYN, no exc" (also no excitation loss,
+``data/ablations/no-diayn-no-exc``); :mod:`cabra_models.recipes` defines each. The runs are not
 made here: the shipped student's are in ``data/transfer/transfer.nc`` and the ablations' in
 ``data/transfer/ablations.nc`` (network = the ablation's name), made by::
 
@@ -25,8 +26,8 @@ Choices where the paper is silent
 - One training seed per configuration, as the paper (the shipped student's seed spread is in the
   ``seeds`` figure); L1 printed in the panels; "final" = after the last update, as in Figure 6.
 - The paper's "full" learned the suite; at 1,800 iterations ours had not (held-out 0.036 m), so
-  the longer-trained student stands for the paper's full in the numbers report (chosen before its
-  transfer was run) and the 1,800-iteration one is shown beside it.
+  the headline student trains 6,750 iterations (stopped on tracking, before its transfer was run)
+  and the 1,800-iteration one is shown beside it.
 
 Examples
 --------
@@ -65,9 +66,9 @@ NAME = "figS2"
 ABLATION_TRANSFER_FILE = DATA_DIR / "transfer" / "ablations.nc"
 TARGETS = ("two_petal", "butterfly")
 #: (network in the transfer results, label, the paper's name, paper id stem or None)
-CONFIGS = (("diayn-long", "full, 6,750 it.", "full", "ablation_full"),
-           ("diayn", "full, 1,800 it.", "full", None),
-           ("student", "No DIAYN (shipped)", "No DIAYN", None),
+CONFIGS = (("student", "full (shipped), 6,750 it.", "full", "ablation_full"),
+           ("short-schedule", "full, 1,800 it.", "full", None),
+           ("no-diayn", "No DIAYN", "No DIAYN", None),
            ("no-diayn-no-exc", "No DIAYN, no exc", "No DIAYN, no exc", None))
 COMMAND = ("python -m cabra_models transfer --networks student --variants soft --append --student "
            "data/ablations/{name} --student-name {name} --out data/transfer/ablations.nc")
@@ -125,7 +126,7 @@ def draw(data: S2Data) -> Figure:
     Examples
     --------
     >>> [ax.get_title() for ax in draw(_example()).axes][:2]
-    ['two-petal (teacher 0.040 m)', 'full, 6,750 it.: 0.010 m']
+    ['two-petal (teacher 0.040 m)', 'full (shipped), 6,750 it.: 0.007 m']
     """
     with style.figure_style():
         fig = Figure(figsize=(style.DOUBLE_COLUMN, 3.8))

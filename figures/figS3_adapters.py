@@ -3,10 +3,10 @@ r"""Figure S3 (``fig:adapter-ablation``): is the adapter bank needed? Learning c
 The paper's claim (§3.1.2): removing the adapters, or replacing them with one shared modulator,
 "prevents the network from effectively learning". Every student of the recipe ships with its
 training history (held-out hand L1 to the teacher per task every 250 iterations: 32 test
-directions x 3 delays, natural codes): the shipped student and the ablations of
+directions x 3 delays, natural codes): the shipped headline student and the ablations of
 :data:`cabra_models.recipes.ABLATIONS` under ``data/ablations/<name>`` (``K = 1``: ``one-adapter``;
-no adapter bank: ``no-adapters``; and the auxiliary-loss students of Figure S2). Nothing is
-trained here.
+no adapter bank: ``no-adapters``; and the auxiliary-loss and schedule students of Figure S2).
+Nothing is trained here.
 
 Panels
 ------
@@ -23,9 +23,11 @@ Choices where the paper is silent
 - K = 1: one code for both segments, so no phase mask, no DIAYN and no KL_z (nothing to choose);
   no adapters: the decoder loss trains the LSTM recurrence, the task reaches it through its cues
   only (``cabra_models.recipes``).
-- Everything else as the shipped recipe, same schedule (1,800 iterations), one training seed each;
-  ``diayn-long`` is DIAYN on over 6,750 iterations (the same 800 at 1e-3, a slower cosine to 1e-4 at
-  4,000, then 1e-4 until every task was under 1e-2 m).
+- The ablations train the short schedule (1,800 iterations: 800 at 1e-3, a cosine to 1e-4), one
+  training seed each; the K = 1 and no-adapter ones have DIAYN off (one code, or none, leaves DIAYN
+  nothing to discriminate), so their reference is the No-DIAYN student of the same schedule. The
+  shipped student is the headline recipe over 6,750 iterations (the same 800 at 1e-3, a slower
+  cosine to 1e-4 at 4,000, then 1e-4; stopped at the first evaluation with every task under 1e-2 m).
 
 Examples
 --------
@@ -54,8 +56,9 @@ log = logging.getLogger(__name__)
 NAME = "figS3"
 BAR = 1e-2  # m: the suite counts as learned when every task's held-out L1 is under it
 #: configuration -> label; "shipped" is data/student, the others data/ablations/<name>
-LABELS = {"shipped": "shipped (No DIAYN)", "diayn": "DIAYN on, 1,800 iterations", "no-diayn-no-exc": "No DIAYN, no exc",
-          "diayn-long": "DIAYN on, 6,750 iterations", "one-adapter": "K = 1", "no-adapters": "no adapters"}
+LABELS = {"shipped": "shipped (DIAYN on, 6,750 iterations)", "short-schedule": "DIAYN on, 1,800 iterations",
+          "no-diayn": "No DIAYN, 1,800 iterations", "no-diayn-no-exc": "No DIAYN, no exc", "one-adapter": "K = 1",
+          "no-adapters": "no adapters"}
 S3_CONFIGS = ("one-adapter", "no-adapters")
 
 

@@ -1,7 +1,7 @@
 """The headline numbers over training seeds: how much of each is the recipe and how much the seed.
 
-The paper reports one network of each kind. Every student of the shipped recipe that ships
-(``data/student`` and ``data/student_seeds/seed<N>``, :func:`cabra_models.shipped.student_seeds`)
+The paper reports one network of each kind. Every student of the headline recipe that ships
+(``data/student`` and ``data/student/seeds/seed<N>``, :func:`cabra_models.shipped.student_seeds`)
 is put through the same computation as the shipped student in Figures 3, 4, 5, 6 and S1 (each
 figure's own ``prepare`` and ``numbers``, so a number here is the figure's number for that seed).
 The numbers report prints mean, sd and n of each in the row of the shipped number.
@@ -53,7 +53,7 @@ log = logging.getLogger(__name__)
 NAME = "seeds"
 SEED_TRANSFER_FILE = DATA_DIR / "transfer" / "student_seeds.nc"
 TRANSFER_COMMAND = ("python -m cabra_models transfer --networks student --variants soft --append "
-                    "--student data/student_seeds/seed<N> --student-name seed<N> --out data/transfer/student_seeds.nc")
+                    "--student data/student/seeds/seed<N> --student-name seed<N> --out data/transfer/student_seeds.nc")
 
 
 @dataclass(frozen=True)

@@ -407,7 +407,7 @@ def test_fig4_prepare_reproduces_the_recorded_end_ranks(tmp_path):
     """prepare() reads the shipped history and recomputes from the shipped weights (a few directions
     here; make_all uses training's whole held-out set, where the recomputed ranks equal the history's)."""
     data = fig4.prepare(tmp_path, config=fig4.SMALL)
-    assert int(data["iteration"][-1]) == 1800
+    assert int(data["iteration"][-1]) == 6750
     assert 0 < float(data["check_rank"].sel(kind="adapter")) < float(data["check_rank"].sel(kind="core"))
     assert (data["variant_rank"] >= 1).all() and (data["variant_rank"] <= 256).all()
     assert data.attrs["student_hash"] == __import__("cabra_models.checkpoint", fromlist=["x"]).weights_hash(

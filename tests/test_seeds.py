@@ -19,16 +19,21 @@ def _fake_seed(folder, seed):
 
 
 def test_student_seeds_finds_the_shipped_folders_and_checks_their_names(tmp_path):
-    assert student_seeds(tmp_path / "none") == {0: STUDENT_DIR}
-    _fake_seed(tmp_path / "ok" / "seed2", 2)
-    _fake_seed(tmp_path / "ok" / "seed1", 1)
-    (tmp_path / "ok" / "seed5").mkdir()  # no manifest: not a shipped model
-    assert student_seeds(tmp_path / "ok") == {0: STUDENT_DIR, 1: tmp_path / "ok" / "seed1",
-                                              2: tmp_path / "ok" / "seed2"}
-    _fake_seed(tmp_path / "wrong" / "seed3", 4)
+    assert student_seeds() == {**{0: STUDENT_DIR}, **student_seeds()}  # the shipped student is seed 0
+    _fake_seed(tmp_path / "alone", 0)
+    assert student_seeds(tmp_path / "alone") == {0: tmp_path / "alone"}
+    ok = tmp_path / "ok"
+    _fake_seed(ok, 0)
+    _fake_seed(ok / "seeds" / "seed2", 2)
+    _fake_seed(ok / "seeds" / "seed1", 1)
+    (ok / "seeds" / "seed5").mkdir()  # no manifest: not a shipped model
+    assert student_seeds(ok) == {0: ok, 1: ok / "seeds" / "seed1", 2: ok / "seeds" / "seed2"}
+    _fake_seed(tmp_path / "wrong", 0)
+    _fake_seed(tmp_path / "wrong" / "seeds" / "seed3", 4)
     with pytest.raises(ValueError, match="seed3 but its config.json was trained with seed 4"):
         student_seeds(tmp_path / "wrong")
-    _fake_seed(tmp_path / "twice" / "seed0", 0)
+    _fake_seed(tmp_path / "twice", 0)
+    _fake_seed(tmp_path / "twice" / "seeds" / "seed0", 0)
     with pytest.raises(ValueError, match="seed 0 is shipped twice"):
         student_seeds(tmp_path / "twice")
 
@@ -72,7 +77,7 @@ def test_seed_values_gathers_each_seed_and_leaves_missing_transfer_nan(monkeypat
     monkeypatch.setattr(seeds_spread, "_figure_numbers", fake_numbers)
     monkeypatch.setattr(seeds_spread, "SEED_TRANSFER_FILE", tmp_path / "none.nc")
     _fake_seed(tmp_path / "seed1", 1)
-    seeds = student_seeds(tmp_path)
+    seeds = {0: STUDENT_DIR, 1: tmp_path / "seed1"}
     ds = seeds_spread.seed_values(seeds, cache_dir=None)
     assert ds["value"].dims == ("number", "seed") and ds["seed"].values.tolist() == [0, 1]
     v = ds["value"].sel(number="fig3_hand_l1_mean")

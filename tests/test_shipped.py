@@ -47,7 +47,7 @@ def _shipped_folders() -> list[str]:
 
 
 def test_every_model_is_found():
-    assert {"teacher", "student", "ablations/diayn"} <= set(_shipped_folders())
+    assert {"teacher", "student", "ablations/no-diayn", "ablations/no-diayn/seeds/seed1"} <= set(_shipped_folders())
 
 
 @pytest.mark.parametrize("folder", _shipped_folders())

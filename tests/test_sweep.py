@@ -76,7 +76,7 @@ def test_cli_sweep_refuses_unknown_recipes_and_prints_the_ablation_table(tmp_pat
     assert exit_.value.code == 2 and "unknown recipe" in capsys.readouterr().err
     assert main(["-q", "ablations"]) == 0
     out = capsys.readouterr().out
-    assert "shipped (no DIAYN)" in out and "0.0035" in out
+    assert "shipped (headline)" in out and "0.0056" in out
     assert "stale" not in out  # every shipped transfer was made with the weights shipped now
 
 
@@ -87,7 +87,7 @@ def test_the_ablation_table_marks_transfers_of_other_weights_stale(monkeypatch, 
     monkeypatch.setattr(cabra_models.checkpoint, "weights_hash", lambda model: "re-shipped")
     assert main(["-q", "ablations"]) == 0
     out = capsys.readouterr().out
-    assert "0.0264" not in out and "stale: diayn-long's transfer runs" in out
+    assert "0.0074" not in out and "stale: no-diayn's transfer runs" in out
     assert out.splitlines()[1].split()[-2:] == ["stale", "stale"]
 
 

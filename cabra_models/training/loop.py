@@ -56,7 +56,15 @@ class NonFiniteLoss(RuntimeError):
 @dataclass
 class TrainConfig:
     """The schedule every training shares (Adam, no weight decay). The learning rate holds at
-    ``lr`` for ``warm_iterations``, then follows a cosine to ``lr_final`` at ``iterations``."""
+    ``lr`` for ``warm_iterations``, then follows a cosine to ``lr_final`` at ``anneal_iterations``
+    (default: ``iterations``) and holds at ``lr_final`` from there to ``iterations``.
+
+    Example
+    -------
+    >>> cfg = TrainConfig(iterations=6750, anneal_iterations=4000, warm_iterations=800)
+    >>> cfg.lr_at(799), round(cfg.lr_at(2400), 6), cfg.lr_at(4000), cfg.lr_at(6749)
+    (0.001, 0.00055, 0.0001, 0.0001)
+    """
 
     iterations: int = 6000
     lr: float = 1e-3
@@ -69,6 +77,7 @@ class TrainConfig:
     eval_every: int = 250  # 0: never evaluate
     checkpoint_every: int = 50
     log_every: int = 50  # training rows in the history: the means of each step's values over the window
+    anneal_iterations: int | None = None  # where the cosine reaches lr_final (None: at ``iterations``)
 
     def __post_init__(self):
         for name in ("iterations", "batch_size", "threads", "checkpoint_every", "log_every"):
@@ -77,6 +86,9 @@ class TrainConfig:
         for name in ("warm_iterations", "eval_every"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.anneal_iterations is not None and not self.warm_iterations <= self.anneal_iterations:
+            raise ValueError(f"anneal_iterations must be at least warm_iterations ({self.warm_iterations}), "
+                             f"got {self.anneal_iterations}")
         if not (self.lr > 0 and self.lr_final > 0 and self.grad_clip > 0):
             raise ValueError(f"lr, lr_final and grad_clip must be positive, got {self.lr}, {self.lr_final}, "
                              f"{self.grad_clip}")
@@ -90,7 +102,8 @@ class TrainConfig:
         """The learning rate of iteration ``it`` (0-based)."""
         if it < self.warm_iterations:
             return self.lr
-        span = max(self.iterations - self.warm_iterations, 1)
+        end = self.iterations if self.anneal_iterations is None else self.anneal_iterations
+        span = max(end - self.warm_iterations, 1)
         frac = min((it - self.warm_iterations) / span, 1.0)
         return self.lr_final + 0.5 * (self.lr - self.lr_final) * (1 + math.cos(math.pi * frac))
 
