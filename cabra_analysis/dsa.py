@@ -100,6 +100,7 @@ True
 from __future__ import annotations
 
 import logging
+import random
 import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -1020,16 +1021,19 @@ def _dsa_metric_matrix(xs, ys, *, n_delays, delay_interval, rank, lamb, score_me
     The caller's global state is left as it was: torch is seeded inside a forked RNG state,
     dsa-metric's warnings are silenced only here, and the root logger is restored after the
     first import of dsa-metric (its dependency pydmd calls ``logging.basicConfig`` when
-    imported, which would make the caller's own ``basicConfig`` a no-op).
+    imported, which would make the caller's own ``basicConfig`` a no-op), and so is Python's
+    ``random`` state (pydmd 2025.8 draws from it when imported).
     """
     root = logging.getLogger()
     root_handlers, root_level = list(root.handlers), root.level
+    python_rng = random.getstate()
     try:
         import torch
         from DSA import DSA
     except ImportError as err:  # pragma: no cover - dependency declared in pyproject
         raise ImportError("backend='dsa-metric' needs the dsa-metric package (import DSA)") from err
     finally:
+        random.setstate(python_rng)
         for handler in [h for h in root.handlers if h not in root_handlers]:
             root.removeHandler(handler)
             handler.close()

@@ -24,13 +24,13 @@
     and the adapter weights a step reads.
 
 ``python -m cabra_models.bench ops``
-    torch against numpy on what the fused loops hand to numpy (:mod:`cabra_models._kernels.numpy_ops`):
+    torch against numpy on what the fused loops hand to numpy (:mod:`cabra_models.networks._kernels.numpy_ops`):
     tanh at the decoder step's and the code gradient's shapes, and products of a few rows.
 
 ``python -m cabra_models.bench sweep``
     two student-iteration jobs side by side (one thread each, the way a sweep trains two students on
     a 2-core machine): as two plain processes, on a dask LocalCluster with dask's default worker
-    settings, and on the sweep's own cluster (:data:`cabra_models.sweep.WORKER_CONFIG`); prints
+    settings, and on the sweep's own cluster (:data:`cabra_models.training.sweep.WORKER_CONFIG`); prints
     seconds per iteration and each engine's slowdown against plain processes.
 
 The cores must be idle: a benchmark timed beside a training run is meaningless.
@@ -47,9 +47,8 @@ import time
 import numpy as np
 import torch
 
-from cabra_models.arm import STATE_LAYOUT, START_POSTURE, Arm
+from cabra_models.plant.arm import START_POSTURE, STATE_LAYOUT, Arm
 from cabra_models.runtime import seeded, torch_settings
-
 
 #: the throughput goals (issue #19), checked by each benchmark's report: (what, bound, unit). They
 #: were set from timings on a 2-core machine with bfloat16 matrix units, where the student's
@@ -66,7 +65,7 @@ def machine() -> str:
     """One line on what the timings ran on: CPU model, cores, bfloat16 matmul support, load."""
     import platform
 
-    from cabra_models._kernels.student_decoder import bf16_matmul_supported
+    from cabra_models.networks._kernels.student_decoder import bf16_matmul_supported
 
     model = platform.processor() or platform.machine()
     try:
@@ -221,10 +220,10 @@ def bench_teacher(batch: int = 32, movement_steps: int = 260, delay_steps: int =
     drive of the same shape, less the plant) and the teacher's code around it (drive and noise,
     output concatenation, loss, and their autograd), of which the two noise draws are timed alone.
     """
-    from cabra_models._kernels.arm_physics import step_batch, step_batch_backward
-    from cabra_models._kernels.teacher_loop import fused_closed_loop
-    from cabra_models.tasks import make_batch
-    from cabra_models.teacher import Teacher
+    from cabra_models.networks._kernels.teacher_loop import fused_closed_loop
+    from cabra_models.networks.teacher import Teacher
+    from cabra_models.plant._physics import step_batch, step_batch_backward
+    from cabra_models.plant.tasks import make_batch
 
     with seeded(0):
         teacher = Teacher()
@@ -358,7 +357,7 @@ def student_arithmetic(batch: int = 32, steps: int = 300, hidden: int = 256, n_c
     again in reverse: the gates' two H x 4H products and each of the two slots' two H x H adapter
     products). ``"after the loops"``: the decoder's weight gradients over all B L rows (the same
     products once more) and the codes' gradient (per row, one slot's K/2 valid codes, two H x H
-    products each); bfloat16 where the CPU has the units (:mod:`cabra_models._kernels.student_decoder`).
+    products each); bfloat16 where the CPU has the units (:mod:`cabra_models.networks._kernels.student_decoder`).
     The small products (readout, feedback, heads) are left out; ``adapters=False`` counts the
     decoder without the bank (``bench student --no-adapters``).
 
@@ -382,7 +381,7 @@ def bench_student(batch: int = 32, steps: int = 300, threads: int = 2, repeats: 
     """Seconds per student training iteration (best, median of ``repeats``) with the fused decoder
     and with the plain-autograd reference decoder (every adapter at every step), and the fused
     iteration's parts."""
-    from cabra_models.student import Student, StudentBatch, StudentConfig
+    from cabra_models.networks.student import Student, StudentBatch, StudentConfig
 
     gen = torch.Generator().manual_seed(0)
     with seeded(0):
@@ -430,8 +429,8 @@ def bench_adapters(batch: int = 32, hidden: int = 256, n_codes: int = 10, thread
     "mmac": multiply-adds (millions, padding included)}}`` and ``"weights_mb"``, the adapter
     weights a step reads. Codes: slot 0 from the first half of the bank, slot 1 from the second
     (the phase mask), uniform over the batch rows."""
-    from cabra_models._kernels.numpy_ops import mm_into, one_blas_thread, tanh_
-    from cabra_models._kernels.student_decoder import _code_blocks
+    from cabra_models.networks._kernels.numpy_ops import mm_into, one_blas_thread, tanh_
+    from cabra_models.networks._kernels.student_decoder import _code_blocks
 
     B, H, K = batch, hidden, n_codes
     gen = torch.Generator().manual_seed(0)
@@ -495,10 +494,14 @@ def bench_adapters(batch: int = 32, hidden: int = 256, n_codes: int = 10, thread
 
 @_confined()
 def bench_ops(threads: int = 1, repeats: int = 200, sizes: dict | None = None) -> dict[str, dict[str, float]]:
-    """torch against numpy on the operations :mod:`cabra_models._kernels.numpy_ops` hands to numpy,
+    """torch against numpy on the operations :mod:`cabra_models.networks._kernels.numpy_ops` hands to numpy,
     at the fused loops' shapes: ``{case: {"torch_us": ..., "numpy_us": ...}}`` (medians, each
     result checked equal to 1e-5). ``sizes`` replaces the shapes (for tests)."""
-    from cabra_models._kernels.numpy_ops import mm_into, one_blas_thread, tanh_into
+    from cabra_models.networks._kernels.numpy_ops import (
+        mm_into,
+        one_blas_thread,
+        tanh_into,
+    )
 
     sizes = sizes or {"tanh (32, 256): a decoder step's": (32, 256),
                       "tanh (4096, 1280): a code-gradient chunk's": (4096, 1280),
@@ -544,7 +547,7 @@ def bench_sweep(iterations: int = 8) -> dict[str, float]:
     import dask
     from distributed import Client, LocalCluster
 
-    from cabra_models.sweep import WORKER_CONFIG, Job, run_sweep
+    from cabra_models.training.sweep import WORKER_CONFIG, Job, run_sweep
 
     jobs = [Job("bench", "cabra_models.bench:student_iterations_job", {"iterations": iterations}, seed)
             for seed in (0, 1)]

@@ -2,7 +2,7 @@ r"""Figure 1 (``fig:logiaco``): adapter banks as thalamocortical loops.
 
 The linear model of Logiaco, Abbott & Escola (2021): cortex ``tau dh/dt = -h + (J0 + u_k v_k^T) h``
 where thalamic unit ``k`` reads the cortex through ``v_k`` and projects back through ``u_k``. Each
-of four rank-one motifs is designed (:func:`cabra_models.logiaco.place_conjugate_pair`, matrix
+of four rank-one motifs is designed (:func:`cabra_models.networks.logiaco.place_conjugate_pair`, matrix
 determinant lemma, minimum-norm ``v_k``) so that ``J0 + u_k v_k^T`` has a conjugate eigenvalue pair
 at ``1 +- i 2 pi f_k tau``: a mode that oscillates at ``f_k`` Hz without growing or decaying.
 
@@ -69,7 +69,7 @@ from matplotlib.legend_handler import HandlerTuple
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, FancyArrowPatch, FancyBboxPatch
 
-from cabra_models import logiaco
+from cabra_models.networks import logiaco
 from figures import style
 from figures.numbers import Number
 from figures.paths import CACHE_DIR, cache_file

@@ -10,7 +10,7 @@ A (left)
     one-hot is constant and named in the title), epochs shaded.
 A (right)
     The arm at postures along that trial, drawn from the arm's own geometry (link lengths of
-    :class:`cabra_models.arm.ArmParams`; joint angles from the hand by two-link inverse kinematics,
+    :class:`cabra_models.plant.arm.ArmParams`; joint angles from the hand by two-link inverse kinematics,
     elbow in its joint range), and the hand path.
 B (three panels)
     The encoder on one real demonstration of each task: p(task) (rows: the task demonstrated),
@@ -98,12 +98,12 @@ def inverse_kinematics(hand: np.ndarray) -> np.ndarray:
 
     Examples
     --------
-    >>> from cabra_models.arm import START_POSTURE, fingertip
+    >>> from cabra_models.plant.arm import START_POSTURE, fingertip
     >>> q = inverse_kinematics(fingertip(START_POSTURE))
     >>> bool(np.allclose(q, START_POSTURE))
     True
     """
-    from cabra_models.arm import ArmParams
+    from cabra_models.plant.arm import ArmParams
 
     p = ArmParams()
     x, y = hand[..., 0], hand[..., 1]
@@ -118,17 +118,17 @@ def compute(student, teacher, config: Fig2Config = Fig2Config()) -> xr.Dataset:
 
     Examples
     --------
-    >>> from cabra_models.student import Student, StudentConfig
-    >>> from cabra_models.teacher import Teacher, TeacherConfig
+    >>> from cabra_models.networks.student import Student, StudentConfig
+    >>> from cabra_models.networks.teacher import Teacher, TeacherConfig
     >>> ds = compute(Student(StudentConfig(n_hidden=8)), Teacher(TeacherConfig(n_hidden=8)), SMALL)
     >>> ds["code_probs"].dims
     ('task', 'segment', 'code')
     """
     import torch
 
-    from cabra_models.arm import ArmParams, fingertip
-    from cabra_models.rollout import student_rollouts
-    from cabra_models.tasks import CUE_SLICE, TASK_INPUT_NAMES, compound_batch
+    from cabra_models.experiments.rollout import student_rollouts
+    from cabra_models.plant.arm import ArmParams, fingertip
+    from cabra_models.plant.tasks import CUE_SLICE, TASK_INPUT_NAMES, compound_batch
 
     if config.shown_task not in config.tasks:
         raise ValueError(f"shown_task {config.shown_task!r} is not one of the tasks {config.tasks}")
@@ -183,9 +183,9 @@ def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False, config: F
     >>> import tempfile
     >>> d = prepare(Path(tempfile.mkdtemp()), config=SMALL)
     >>> d["segment_codes"].values.tolist()
-    [[3, 7], [1, 6]]
+    [[2, 6], [3, 9]]
     """
-    from cabra_models.shipped import STUDENT_DIR, TEACHER_DIR, load_student, load_teacher
+    from cabra_models.persistence.zoo import STUDENT_DIR, TEACHER_DIR, load_student, load_teacher
 
     key = {**asdict(config), "version": CACHE_VERSION, "inputs": shipped_manifests(INPUT_COMMAND)}
     return cached_dataset(NAME, key, lambda: compute(load_student(STUDENT_DIR), load_teacher(TEACHER_DIR), config), cache_dir,

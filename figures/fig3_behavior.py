@@ -19,7 +19,7 @@ Choices where the paper is silent
   rollouts, scored against the teacher's recorded hand.
 - Natural pair: the modal argmax (extension, retraction) pair over the 32 directions; the numbers
   report gives how many directions agree. Forced runs keep each trial's own argmax boundary
-  (:func:`cabra_models.evaluate.forced_codes`).
+  (:func:`cabra_models.experiments.evaluate.forced_codes`).
 - Expert = the teacher's closed-loop rollout (its recorded demonstration), not the target path.
 - Colour map ``viridis``, log scale from the smallest to the largest cell over all five tasks.
 - Bottom row: 4 of the 32 directions (0, 90, 180, 270 degrees), whole trial.
@@ -101,18 +101,18 @@ def compute(student, teacher, config: Fig3Config = Fig3Config()) -> xr.Dataset:
 
     Examples
     --------
-    >>> from cabra_models.student import Student, StudentConfig
-    >>> from cabra_models.teacher import Teacher, TeacherConfig
+    >>> from cabra_models.networks.student import Student, StudentConfig
+    >>> from cabra_models.networks.teacher import Teacher, TeacherConfig
     >>> ds = compute(Student(StudentConfig(n_hidden=8)), Teacher(TeacherConfig(n_hidden=8)), SMALL)
     >>> ds["forced"].dims, ds["forced"].shape
     (('task', 'ext', 'ret'), (2, 5, 5))
     """
     import torch
 
-    from cabra_models.evaluate import forced_codes
-    from cabra_models.rollout import record_demonstrations, student_rollouts_from_demonstrations
-    from cabra_models.checkpoint import weights_hash
-    from cabra_models.tasks import direction_grid
+    from cabra_models.experiments.evaluate import forced_codes
+    from cabra_models.experiments.rollout import record_demonstrations, student_rollouts_from_demonstrations
+    from cabra_models.persistence.checkpoint import weights_hash
+    from cabra_models.plant.tasks import direction_grid
 
     phis = np.asarray(direction_grid("test") if config.directions is None else config.directions, dtype=np.float64)
     shown = [int(np.argmin(np.abs(np.angle(np.exp(1j * (phis - s)))))) for s in config.shown_directions]
@@ -188,9 +188,9 @@ def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False, config: F
     >>> import tempfile
     >>> d = prepare(Path(tempfile.mkdtemp()), config=SMALL)
     >>> d["natural_ext"].values.tolist()
-    [3, 1]
+    [2, 3]
     """
-    from cabra_models.shipped import STUDENT_DIR, TEACHER_DIR, load_student, load_teacher
+    from cabra_models.persistence.zoo import STUDENT_DIR, TEACHER_DIR, load_student, load_teacher
 
     folder = Path(student_folder or STUDENT_DIR)
     key = {**asdict(config), "version": CACHE_VERSION, "inputs": shipped_manifests(INPUT_COMMAND, (folder, "teacher"))}

@@ -10,13 +10,13 @@ B
     Effective rank (fewest principal components holding 95% of the variance) over training of
     the core state, of one adapter's perturbation (averaged over adapters) and of the union of all
     ten, mean +- bootstrap standard error (10 resamples of trials) as training recorded them
-    (:func:`cabra_models.evaluate.adapter_ranks`). Open markers at the last iteration: the same
+    (:func:`cabra_models.experiments.evaluate.adapter_ranks`). Open markers at the last iteration: the same
     procedure recomputed now from the shipped weights (a check); dashed lines: the paper's ~30,
     ~5.5 and ~28.
 C
     Not in the paper: why ours differ. The three ranks of the shipped student under each reading
-    of the definition the paper leaves open (:func:`cabra_models.evaluate.rollout_ranks` on
-    :func:`cabra_models.rollout.student_rollouts`, 32 test directions, delay 50), with the
+    of the definition the paper leaves open (:func:`cabra_models.experiments.evaluate.rollout_ranks` on
+    :func:`cabra_models.experiments.rollout.student_rollouts`, 32 test directions, delay 50), with the
     paper's values as dashed lines. Each row changes one choice from the one above it.
 
 Choices where the paper is silent
@@ -58,7 +58,7 @@ from matplotlib.figure import Figure
 
 from figures import style
 from figures.numbers import Number, load_paper_numbers
-from figures.paths import CACHE_DIR, DATA_DIR, cached_dataset, require, shipped_manifests
+from figures.paths import CACHE_DIR, cached_dataset, require, shipped_manifests
 
 __all__ = [
     "RANK_VARIANTS",
@@ -152,8 +152,8 @@ def compute(history: dict, student, teacher, train_config: dict, config: Fig4Con
 
     Examples
     --------
-    >>> from cabra_models.student import Student, StudentConfig
-    >>> from cabra_models.teacher import Teacher, TeacherConfig
+    >>> from cabra_models.networks.student import Student, StudentConfig
+    >>> from cabra_models.networks.teacher import Teacher, TeacherConfig
     >>> ranks = {f"{k}_{s}": 1.0 for k in KINDS for s in ("mean", "se")}
     >>> hist = {"eval": [{"iteration": 10, "tasks": {"FullReach": {"hand_l1": 0.1}}, "mean": 0.1, "ranks": ranks}]}
     >>> cfg = Fig4Config(check_directions=(0.0,), check_delays=(25,), variant_directions=(0.0,), n_boot=2)
@@ -164,9 +164,9 @@ def compute(history: dict, student, teacher, train_config: dict, config: Fig4Con
     """
     import torch
 
-    from cabra_models.evaluate import adapter_ranks, evaluate_student, rollout_ranks
-    from cabra_models.rollout import record_demonstrations, student_rollouts
-    from cabra_models.tasks import FULL_TASKS, direction_grid
+    from cabra_models.experiments.evaluate import adapter_ranks, evaluate_student, rollout_ranks
+    from cabra_models.experiments.rollout import record_demonstrations, student_rollouts
+    from cabra_models.plant.tasks import FULL_TASKS, direction_grid
 
     h = _history_arrays(history)
     tasks = [t for t in FULL_TASKS if t in h["tasks"]]
@@ -230,8 +230,16 @@ def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False, config: F
     >>> int(d["iteration"][-1])
     6750
     """
-    from cabra_models.shipped import (STUDENT_DIR, TEACHER_DIR, load_student, load_student_snapshot, load_teacher,
-                                      shipped_info, student_seeds, student_snapshots)
+    from cabra_models.persistence.zoo import (
+        STUDENT_DIR,
+        TEACHER_DIR,
+        load_student,
+        load_student_snapshot,
+        load_teacher,
+        shipped_info,
+        student_seeds,
+        student_snapshots,
+    )
 
     folder = Path(student_folder or STUDENT_DIR)
     hist_path = require(folder / "history.json", INPUT_COMMAND)
@@ -266,7 +274,7 @@ def with_seed_curves(data: xr.Dataset, seeds: dict[int, Path]) -> xr.Dataset:
         for name, rows in curves.items():
             rows.append([h[name][at[int(i)]] if int(i) in at else np.nan for i in its])
     shape = (len(seeds), len(its))
-    from cabra_models.shipped import STUDENT_DIR
+    from cabra_models.persistence.zoo import STUDENT_DIR
 
     out = data.assign({f"seed_{name}": (("train_seed", "iteration"), np.asarray(rows, dtype=float).reshape(shape))
                        for name, rows in curves.items()}).assign_coords(train_seed=list(seeds))

@@ -12,10 +12,10 @@ bar marks the chance overlap of random ``m``-subspaces of R^256 for both ``m``
 Data
 ----
 - Teacher: the shipped teacher's rates ``h = softplus(x)``
-  (:func:`cabra_models.rollout.teacher_rollouts`, ``noise=True``: its training noise makes the
+  (:func:`cabra_models.experiments.rollout.teacher_rollouts`, ``noise=True``: its training noise makes the
   four repeats differ).
 - Student: the shipped student's perturbed state ``h~_t`` (what its readout reads), from
-  :func:`cabra_models.rollout.student_rollouts` with ``noise=True`` (the teacher's training noise
+  :func:`cabra_models.experiments.rollout.student_rollouts` with ``noise=True`` (the teacher's training noise
   in the demonstrations the student's encoder reads, so the repeats differ); its core state
   ``h_t`` is recorded too (``variable core``) and used in the sensitivity table.
 - 128 trials per task: the 32 test directions x 4 noise repeats, delay 50, 200-step movement;
@@ -202,11 +202,11 @@ def rollouts(config: Fig5Config = Fig5Config(), cache_dir: Path | None = CACHE_D
     import torch
 
     from cabra_analysis.rollouts import load_rollouts, save_rollouts
-    from cabra_models.checkpoint import weights_hash
-    from cabra_models.rollout import student_rollouts, teacher_rollouts
+    from cabra_models.experiments.rollout import student_rollouts, teacher_rollouts
+    from cabra_models.persistence.checkpoint import weights_hash
+    from cabra_models.persistence.zoo import load_student, load_teacher
+    from cabra_models.plant.tasks import direction_grid
     from cabra_models.runtime import torch_settings
-    from cabra_models.shipped import load_student, load_teacher
-    from cabra_models.tasks import direction_grid
 
     require(DATA_DIR / "teacher" / "weights.safetensors",
             "python -m cabra_models ship-teacher runs/teacher/best.pt")
@@ -251,7 +251,7 @@ def _movement_mask(ds: xr.Dataset, movement_steps: int) -> np.ndarray:
     follows step ``t``)."""
     if "epoch" in ds.coords:
         return np.asarray(ds["epoch"].values == "movement")
-    from cabra_models.tasks import STABLE_STEPS
+    from cabra_models.plant.tasks import STABLE_STEPS
 
     go = STABLE_STEPS + int(ds.attrs["delay_steps"])
     sample = np.arange(ds.sizes[dims.TIME])

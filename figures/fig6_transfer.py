@@ -2,7 +2,7 @@ r"""Figure 6 (``fig:transfer``): out-of-distribution two-petal transfer, soft po
 
 Both networks frozen; a T x 10 logit matrix over each one's task interface (the teacher's rule
 inputs, the student's adapter codes) is optimised with Adam (lr 0.1, 350 steps, softmax at
-tau = 0.5) on hand L1 to the two-petal target (:mod:`cabra_models.transfer`, whose docstring lists
+tau = 0.5) on hand L1 to the two-petal target (:mod:`cabra_models.experiments.transfer`, whose docstring lists
 what each network reads). The runs are not made here: :func:`prepare` reads the shipped dataset
 ``data/transfer/transfer.nc`` (``python -m cabra_models transfer``), 5 initialisation seeds per
 configuration. This module also holds the panels and numbers that Figures S1 (butterfly) and S4
@@ -59,7 +59,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from cabra_models.tasks import OOD_SEGMENT_STEPS
+from cabra_models.plant.tasks import OOD_SEGMENT_STEPS
 from figures import style
 from figures.numbers import Number
 from figures.paths import CACHE_DIR, DATA_DIR, MissingInput, cache_file, require
@@ -71,7 +71,7 @@ log = logging.getLogger(__name__)
 NAME = "fig6"
 CACHE_VERSION = 1
 TRANSFER_FILE = DATA_DIR / "transfer" / "transfer.nc"
-COMMAND = "python -m cabra_models transfer"
+COMMAND = "python -m cabra_models transfer --out data/transfer/transfer.nc"
 NETWORK_COLORS = {"teacher": "0.35", "student": "#0072B2"}
 RULE_LABELS = ("HReach", "HCW", "HCCW", "Sin", "SinInv", "Reach", "CW", "CCW", "F8", "F8Inv")
 TRANSITION_HALF_WIDTH = 5  # steps either side of a segment join counted as "at the transition"
@@ -163,7 +163,7 @@ def mixing_stats(weights: np.ndarray, go_step: int, segment_bounds: list[int],
 
 def _summary(loss: np.ndarray, hand: np.ndarray, weights: np.ndarray, target_path: np.ndarray, networks, go: int,
              T: int, bounds: list[int]) -> dict[str, float]:
-    from cabra_models.transfer import smooth_curve
+    from cabra_models.experiments.transfer import smooth_curve
 
     out: dict[str, float] = {}
     n = loss.shape[-1] - 1
@@ -200,7 +200,7 @@ def load_transfer_figure(name: str, target: str, variant: str, cache_dir: Path |
     if cached is not None and cached.exists() and not refresh:
         log.debug("%s: cache %s", name, cached)
         return TransferFigureData.load(cached)
-    from cabra_models.transfer import load_transfer
+    from cabra_models.experiments.transfer import load_transfer
 
     ds = load_transfer(path)
     absent = list(ds.network.values) if (target not in ds.target.values or variant not in ds.variant.values) else \
@@ -282,7 +282,7 @@ def panel_loss(ax: Axes, data: TransferFigureData) -> None:
     --------
     >>> fig = Figure(); panel_loss(fig.add_subplot(), _example())
     """
-    from cabra_models.transfer import smooth_curve
+    from cabra_models.experiments.transfer import smooth_curve
 
     steps = np.arange(data.loss.shape[-1])
     hard = data.variant == "hard"
@@ -439,7 +439,7 @@ def numbers(data: TransferFigureData) -> list[Number]:
 
 def _example(variant: str = "soft") -> TransferFigureData:
     """A small synthetic stand-in (for the docstring examples): random policies and noisy paths."""
-    from cabra_models.tasks import ood_batch
+    from cabra_models.plant.tasks import ood_batch
 
     rng = np.random.default_rng(0)
     batch = ood_batch("two_petal", [0.0])

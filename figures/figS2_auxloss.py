@@ -6,7 +6,7 @@ same protocol, 5 initialisation seeds): the paper's full configuration (DIAYN on
 shipped headline student (``data/student``, 6,750 iterations), the same recipe on the short
 schedule's 1,800 iterations (``data/ablations/short-schedule``), the paper's "No DIAYN"
 (``data/ablations/no-diayn``) and "No DIAYN, no exc" (also no excitation loss,
-``data/ablations/no-diayn-no-exc``); :mod:`cabra_models.recipes` defines each. The runs are not
+``data/ablations/no-diayn-no-exc``); :mod:`cabra_models.training.recipes` defines each. The runs are not
 made here: the shipped student's are in ``data/transfer/transfer.nc`` and the ablations' in
 ``data/transfer/ablations.nc`` (network = the ablation's name), made by::
 

@@ -4,7 +4,7 @@ The paper's claim (§3.1.2): removing the adapters, or replacing them with one s
 "prevents the network from effectively learning". Every student of the recipe ships with its
 training history (held-out hand L1 to the teacher per task every 250 iterations: 32 test
 directions x 3 delays, natural codes): the shipped headline student and the ablations of
-:data:`cabra_models.recipes.ABLATIONS` under ``data/ablations/<name>`` (``K = 1``: ``one-adapter``;
+:data:`cabra_models.training.recipes.ABLATIONS` under ``data/ablations/<name>`` (``K = 1``: ``one-adapter``;
 no adapter bank: ``no-adapters``; and the auxiliary-loss and schedule students of Figure S2).
 Nothing is trained here.
 
@@ -22,7 +22,7 @@ Choices where the paper is silent
 ---------------------------------
 - K = 1: one code for both segments, so no phase mask, no DIAYN and no KL_z (nothing to choose);
   no adapters: the decoder loss trains the LSTM recurrence, the task reaches it through its cues
-  only (``cabra_models.recipes``).
+  only (``cabra_models.training.recipes``).
 - The ablations train the short schedule (1,800 iterations: 800 at 1e-3, a cosine to 1e-4), one
   training seed each; the K = 1 and no-adapter ones have DIAYN off (one code, or none, leaves DIAYN
   nothing to discriminate), so their reference is the No-DIAYN student of the same schedule. The
@@ -48,7 +48,7 @@ from matplotlib.figure import Figure
 
 from figures import style
 from figures.numbers import Number
-from figures.paths import CACHE_DIR, DATA_DIR
+from figures.paths import CACHE_DIR
 
 __all__ = ["LABELS", "S3Data", "draw", "numbers", "prepare"]
 
@@ -72,16 +72,16 @@ class S3Data:
     curve: dict[str, np.ndarray]
     final: dict[str, dict[str, float]]
     missing: dict[str, str] = field(default_factory=dict)
-    #: per task, the held-out L1 of the best task-blind movement (cabra_models.evaluate.task_blind_floor)
+    #: per task, the held-out L1 of the best task-blind movement (cabra_models.experiments.evaluate.task_blind_floor)
     floor: dict[str, float] = field(default_factory=dict)
 
 
 def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False) -> S3Data:
     """Every shipped configuration's history and final evaluation (small JSON files: no cache)."""
-    from cabra_models.evaluate import shipped_task_blind_floor
-    from cabra_models.recipes import ABLATIONS
-    from cabra_models.shipped import ABLATIONS_DIR, STUDENT_DIR, ablation_names
-    from cabra_models.tasks import FULL_TASKS
+    from cabra_models.experiments.evaluate import shipped_task_blind_floor
+    from cabra_models.persistence.zoo import ABLATIONS_DIR, STUDENT_DIR, ablation_names
+    from cabra_models.plant.tasks import FULL_TASKS
+    from cabra_models.training.recipes import ABLATIONS
 
     folders = {"shipped": STUDENT_DIR, **{n: ABLATIONS_DIR / n for n in ablation_names()}}
     data = S3Data(tasks=list(FULL_TASKS), iterations={}, curve={}, final={})

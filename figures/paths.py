@@ -18,7 +18,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from cabra_models.shipped import DATA_DIR as SHIPPED_DATA_DIR
+from cabra_models.persistence.zoo import DATA_DIR as SHIPPED_DATA_DIR
 
 __all__ = [
     "CACHE_DIR",
@@ -35,7 +35,7 @@ __all__ = [
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 REPO_ROOT = PACKAGE_DIR.parent
-DATA_DIR = SHIPPED_DATA_DIR  # shipped checkpoints, configs, histories (cabra_models.shipped owns the path)
+DATA_DIR = SHIPPED_DATA_DIR  # shipped checkpoints, configs, histories (cabra_models.persistence.zoo owns the path)
 OUT_DIR = REPO_ROOT / "out" / "figures"  # rendered figures and the numbers report (git-ignored)
 CACHE_DIR = REPO_ROOT / ".cache" / "figures"  # what prepare() computes (git-ignored)
 PAPER_NUMBERS = PACKAGE_DIR / "paper_numbers.toml"  # the paper's headline values, with sections

@@ -1,7 +1,7 @@
 """The headline numbers over training seeds: how much of each is the recipe and how much the seed.
 
 The paper reports one network of each kind. Every student of the headline recipe that ships
-(``data/student`` and ``data/student/seeds/seed<N>``, :func:`cabra_models.shipped.student_seeds`)
+(``data/student`` and ``data/student/seeds/seed<N>``, :func:`cabra_models.persistence.zoo.student_seeds`)
 is put through the same computation as the shipped student in Figures 3, 4, 5, 6 and S1 (each
 figure's own ``prepare`` and ``numbers``, so a number here is the figure's number for that seed).
 The numbers report prints mean, sd and n of each in the row of the shipped number.
@@ -111,9 +111,9 @@ def _figure_numbers(figure: str, folder: Path, cache_dir: Path | None, refresh: 
 
 def _transfer_summaries() -> tuple[dict, dict | None]:
     """The shipped transfer results' summary and the extra seeds' (``None`` if not run)."""
-    from cabra_models.transfer import TRANSFER_FILE, load_transfer, summarise
+    from cabra_models.experiments.transfer import TRANSFER_FILE, load_transfer, summarise
 
-    shipped = summarise(load_transfer(require(TRANSFER_FILE, "python -m cabra_models transfer")))
+    shipped = summarise(load_transfer(require(TRANSFER_FILE, "python -m cabra_models transfer --out data/transfer/transfer.nc")))
     return shipped, summarise(load_transfer(SEED_TRANSFER_FILE)) if SEED_TRANSFER_FILE.exists() else None
 
 
@@ -146,9 +146,9 @@ def seed_values(seeds: dict[int, Path], cache_dir: Path | None = CACHE_DIR, refr
     Parameters
     ----------
     seeds : dict
-        Training seed -> folder of its shipped student (:func:`cabra_models.shipped.student_seeds`).
+        Training seed -> folder of its shipped student (:func:`cabra_models.persistence.zoo.student_seeds`).
     """
-    from cabra_models.shipped import STUDENT_DIR, shipped_info
+    from cabra_models.persistence.zoo import STUDENT_DIR, shipped_info
 
     shipped_seed = int(shipped_info(STUDENT_DIR)["train_config"]["seed"])
     ids = [h.id for h in HEADLINES] + [h.teacher_id for h in HEADLINES if h.teacher_id]
@@ -176,7 +176,7 @@ def _shown(folder: Path) -> str:
 def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False) -> xr.Dataset:
     """The headline numbers of every shipped training seed (each figure's computation cached as that
     figure caches it, so the shipped seed's come from the figures' own caches)."""
-    from cabra_models.shipped import student_seeds
+    from cabra_models.persistence.zoo import student_seeds
 
     return seed_values(student_seeds(), cache_dir, refresh)
 

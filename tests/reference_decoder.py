@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from cabra_models.student import DecoderRollout, Student
+from cabra_models.networks.student import DecoderRollout, Student
 
 
 class _Deferred:

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from cabra_models.arm import START_POSTURE, STATE_LAYOUT, STATE_SIZE, Arm, ArmParams, fingertip, to_mjcf
+from cabra_models.plant.arm import START_POSTURE, STATE_LAYOUT, STATE_SIZE, Arm, ArmParams, fingertip, to_mjcf
 
 mn = pytest.importorskip("motornet", reason="motornet is the reference: pip install -e .[test]")
 

@@ -256,9 +256,9 @@ from figures import fig4_linear as fig4  # noqa: E402
 
 @pytest.fixture(scope="module")
 def tiny_nets():
+    from cabra_models.networks.student import Student, StudentConfig
+    from cabra_models.networks.teacher import Teacher, TeacherConfig
     from cabra_models.runtime import seeded
-    from cabra_models.student import Student, StudentConfig
-    from cabra_models.teacher import Teacher, TeacherConfig
 
     with seeded(0):
         return Student(StudentConfig(n_hidden=8)), Teacher(TeacherConfig(n_hidden=8))
@@ -295,7 +295,7 @@ def test_fig2_draws_every_panel_from_stand_in_data(tiny_fig_data):
     np.testing.assert_allclose(ax_task.images[0].get_array(), data["task_probs"].values)
     np.testing.assert_allclose(ax_code.images[0].get_array(), data["code_probs"].values.reshape(-1, 10))
     # every posture is a two-link arm with the arm's own link lengths, ending at the recorded hand
-    from cabra_models.arm import ArmParams
+    from cabra_models.plant.arm import ArmParams
     p = ArmParams()
     np.testing.assert_allclose(np.linalg.norm(data["posture_elbow"], axis=-1), p.l1)
     np.testing.assert_allclose(np.linalg.norm(data["posture_hand"] - data["posture_elbow"], axis=-1), p.l2,
@@ -307,7 +307,7 @@ def test_fig2_draws_every_panel_from_stand_in_data(tiny_fig_data):
 
 
 def test_inverse_kinematics_inverts_the_fingertip():
-    from cabra_models.arm import fingertip
+    from cabra_models.plant.arm import fingertip
     q = np.stack(np.meshgrid(np.linspace(0.1, 2.2, 7), np.linspace(0.05, 2.6, 6)), -1).reshape(-1, 2)
     back = fig2.inverse_kinematics(fingertip(q))
     np.testing.assert_allclose(back[:, 1], q[:, 1], atol=1e-9)  # the elbow, in its joint range
@@ -410,8 +410,8 @@ def test_fig4_prepare_reproduces_the_recorded_end_ranks(tmp_path):
     assert int(data["iteration"][-1]) == 6750
     assert 0 < float(data["check_rank"].sel(kind="adapter")) < float(data["check_rank"].sel(kind="core"))
     assert (data["variant_rank"] >= 1).all() and (data["variant_rank"] <= 256).all()
-    assert data.attrs["student_hash"] == __import__("cabra_models.checkpoint", fromlist=["x"]).weights_hash(
-        __import__("cabra_models.shipped", fromlist=["x"]).load_student())
+    assert data.attrs["student_hash"] == __import__("cabra_models.persistence.checkpoint", fromlist=["x"]).weights_hash(
+        __import__("cabra_models.persistence.zoo", fromlist=["x"]).load_student())
 
 
 def test_gallery_has_each_figure_caption_and_numbers(monkeypatch, tmp_path, cache_dir):

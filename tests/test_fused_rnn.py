@@ -4,8 +4,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from cabra_models.tasks import make_batch
-from cabra_models.teacher import Teacher, TeacherConfig
+from cabra_models.networks.teacher import Teacher, TeacherConfig
+from cabra_models.plant.tasks import make_batch
 
 
 def _weighted_loss_grads(model, batch, fused, weights):

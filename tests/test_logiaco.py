@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from cabra_models import logiaco
+from cabra_models.networks import logiaco
 
 SEEDS = [0, 1, 2]
 

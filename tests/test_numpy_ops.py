@@ -1,4 +1,4 @@
-"""cabra_models._kernels.numpy_ops: numpy's tanh and BLAS on torch tensors' memory."""
+"""cabra_models.networks._kernels.numpy_ops: numpy's tanh and BLAS on torch tensors' memory."""
 from __future__ import annotations
 
 import numpy as np
@@ -6,7 +6,7 @@ import pytest
 import torch
 from threadpoolctl import threadpool_info
 
-from cabra_models._kernels.numpy_ops import mm_into, one_blas_thread, tanh_, tanh_into
+from cabra_models.networks._kernels.numpy_ops import mm_into, one_blas_thread, tanh_, tanh_into
 
 
 def test_tanh_is_within_two_ulp_of_the_float64_value_and_writes_where_told():

@@ -1,13 +1,13 @@
-"""Every shipped student was trained by its recipe in ``cabra_models.recipes``: the stored model
+"""Every shipped student was trained by its recipe in ``cabra_models.training.recipes``: the stored model
 config equals the recipe's, and the recipe's schedule gives the learning rate the run logged."""
 import json
 import math
 
 import pytest
 
-from cabra_models.recipes import ABLATIONS, DEPARTURES, HEADLINE, recipe, recipe_names
-from cabra_models.shipped import ABLATIONS_DIR, STUDENT_DIR, student_seeds
-from cabra_models.student import StudentConfig
+from cabra_models.networks.student import StudentConfig
+from cabra_models.persistence.zoo import ABLATIONS_DIR, STUDENT_DIR, student_seeds
+from cabra_models.training.recipes import ABLATIONS, DEPARTURES, HEADLINE, recipe, recipe_names
 from cabra_models.training.student import StudentTrainConfig
 
 SHIPPED = {"headline": STUDENT_DIR, **{name: ABLATIONS_DIR / name for name in ABLATIONS}}

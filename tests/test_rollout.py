@@ -5,12 +5,16 @@ import torch
 import xarray as xr
 
 from cabra_analysis.rollouts import load_rollouts, save_rollouts, validate_rollouts
-from cabra_models.checkpoint import weights_hash
-from cabra_models.rollout import (check_demonstrations, record_demonstrations, student_rollouts,
-                                  student_rollouts_from_demonstrations)
+from cabra_models.experiments.rollout import (
+    record_demonstrations,
+    student_rollouts,
+    student_rollouts_from_demonstrations,
+)
+from cabra_models.networks.student import Student, StudentConfig
+from cabra_models.networks.teacher import Teacher, TeacherConfig
+from cabra_models.persistence.checkpoint import weights_hash
+from cabra_models.persistence.demonstrations import check_demonstrations
 from cabra_models.runtime import seeded
-from cabra_models.student import Student, StudentConfig
-from cabra_models.teacher import Teacher, TeacherConfig
 
 TASKS = ["FullReach", "Figure8"]
 PHIS = [0.0, 1.5]
@@ -144,7 +148,7 @@ def test_bad_demonstrations_and_inputs_fail_clearly(nets):
 def test_rollout_ranks_as_recorded_equal_training_s_adapter_ranks(nets, ds):
     """Two implementations, one definition: rollout_ranks(all steps, every adapter, centred) on the
     dataset equals adapter_ranks on the decoder's raw recorded core states."""
-    from cabra_models.evaluate import adapter_ranks, rollout_ranks
+    from cabra_models.experiments.evaluate import adapter_ranks, rollout_ranks
 
     student, _ = nets
     lead = ("task", "condition", "repeat", "time", "unit")
@@ -158,7 +162,7 @@ def test_rollout_ranks_as_recorded_equal_training_s_adapter_ranks(nets, ds):
 
 
 def test_rollout_ranks_active_only_use_each_adapter_where_it_acts(nets, ds):
-    from cabra_models.evaluate import rollout_ranks
+    from cabra_models.experiments.evaluate import rollout_ranks
 
     student, _ = nets
     r = rollout_ranks(student, ds, n_boot=3)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from cabra_models.shipped import STUDENT_DIR, student_seeds
+from cabra_models.persistence.zoo import STUDENT_DIR, student_seeds
 from figures import seeds_spread
 from figures.numbers import Number, build_report, to_markdown
 
@@ -117,7 +117,7 @@ def _fig4_stub():
 
 def test_transfer_command_takes_a_shipped_folder_and_a_label(tmp_path, capsys):
     from cabra_models import cli
-    from cabra_models.transfer import load_transfer
+    from cabra_models.experiments.transfer import load_transfer
 
     out = tmp_path / "seeds.nc"
     args = ["-q", "transfer", "--out", str(out), "--steps", "1", "--seeds", "1", "--networks", "student",

@@ -8,9 +8,17 @@ import pytest
 import torch
 from scipy.stats import poisson
 
-from cabra_models.segmentation import (boundary_sample, code_entropy, kl_boundary, kl_codes_uniform, phase_mask,
-                                       phase_mask_logits, poisson_log_prior, segment_mask,
-                                       straight_through_gumbel)
+from cabra_models.networks.segmentation import (
+    boundary_sample,
+    code_entropy,
+    kl_boundary,
+    kl_codes_uniform,
+    phase_mask,
+    phase_mask_logits,
+    poisson_log_prior,
+    segment_mask,
+    straight_through_gumbel,
+)
 
 
 def test_phase_mask_never_lets_a_segment_pick_the_other_phase():
@@ -41,7 +49,7 @@ def test_straight_through_is_one_hot_forward_with_soft_gradient():
     assert torch.equal(y.detach(), torch.nn.functional.one_hot(y.detach().argmax(-1), 5).float())
     (y * weights).sum().backward()
     # the same noise, the soft relaxation: its gradient is the straight-through gradient
-    from cabra_models.segmentation import gumbel_noise
+    from cabra_models.networks.segmentation import gumbel_noise
     l2 = logits.detach().clone().requires_grad_(True)
     soft = torch.softmax((l2 + gumbel_noise((8, 5), torch.Generator().manual_seed(2))) / 0.5, -1)
     (soft * weights).sum().backward()
@@ -50,7 +58,7 @@ def test_straight_through_is_one_hot_forward_with_soft_gradient():
 
 
 def test_straight_through_gradient_temperature_changes_the_gradient_only():
-    from cabra_models.segmentation import gumbel_noise
+    from cabra_models.networks.segmentation import gumbel_noise
     logits = torch.randn(64, 5, generator=torch.Generator().manual_seed(3), requires_grad=True)
     weights = torch.randn(64, 5, generator=torch.Generator().manual_seed(4))
     y_low = straight_through_gumbel(logits, 0.1, torch.Generator().manual_seed(5))

@@ -6,8 +6,9 @@ import json
 import pytest
 import torch
 
-from cabra_models.shipped import FLOAT16_TOLERANCE, ablation_names, load_ablation, load_student, ship_student
-from cabra_models.student import StudentConfig
+from cabra_models.networks.student import StudentConfig
+from cabra_models.persistence.zoo import ablation_names, load_ablation, load_student
+from cabra_models.release.ship import FLOAT16_TOLERANCE, ship_student
 from cabra_models.training.student import StudentTrainConfig, train_student
 from tests.test_student import _data, _demos
 
@@ -41,7 +42,7 @@ def test_float16_ship_records_both_evaluations_and_loads_as_float32(run, tmp_pat
 
 
 def _shipped_folders() -> list[str]:
-    from cabra_models.shipped import DATA_DIR
+    from cabra_models.persistence.zoo import DATA_DIR
 
     return sorted(p.parent.relative_to(DATA_DIR).as_posix() for p in DATA_DIR.glob("**/manifest.json"))
 
@@ -53,8 +54,8 @@ def test_every_model_is_found():
 @pytest.mark.parametrize("folder", _shipped_folders())
 def test_shipped_model_cards_are_what_the_folders_generate(folder):
     """The cards are written from the folders' own files; one that drifted would differ here."""
-    from cabra_models.model_card import model_card
-    from cabra_models.shipped import DATA_DIR
+    from cabra_models.persistence.zoo import DATA_DIR
+    from cabra_models.release.model_card import model_card
 
     card = (DATA_DIR / folder / "README.md").read_text()
     assert card == model_card(DATA_DIR / folder)

@@ -6,15 +6,16 @@ import numpy as np
 import pytest
 import torch
 
-from cabra_models._kernels.student_decoder import bf16_matmul_supported, decoder_options
-from cabra_models.arm import Arm
-from cabra_models.checkpoint import CheckpointError, load_checkpoint
-from cabra_models.evaluate import EXT, RET, adapter_ranks, evaluate_student, forced_codes
-from cabra_models.rollout import Demonstrations, batch_from_demonstrations
+from cabra_models.experiments.evaluate import EXT, RET, adapter_ranks, evaluate_student, forced_codes
+from cabra_models.experiments.rollout import batch_from_demonstrations
+from cabra_models.networks._kernels.student_decoder import bf16_matmul_supported, decoder_options
+from cabra_models.networks.student import Student, StudentBatch, StudentConfig
+from cabra_models.persistence.checkpoint import CheckpointError, load_checkpoint
+from cabra_models.persistence.demonstrations import Demonstrations, load_demonstrations
+from cabra_models.persistence.zoo import load_student_checkpoint
+from cabra_models.plant.arm import Arm
 from cabra_models.runtime import seeded
-from cabra_models.student import Student, StudentBatch, StudentConfig
-from cabra_models.training.student import (StudentTrainConfig, load_demonstrations, load_student_checkpoint,
-                                           train_student)
+from cabra_models.training.student import StudentTrainConfig, train_student
 from tests.reference_decoder import decode_selected_autograd
 
 TINY = StudentConfig(n_hidden=16, n_codes=4)
@@ -27,7 +28,7 @@ def _student(cfg=TINY, seed=0):
 
 def _demos(tasks=(0, 1), delays=((5, 40), (10, 45)), n=6, seed=0) -> dict:
     """Synthetic demonstrations: hand and feedback from an arm driven by random smooth excitations."""
-    from cabra_models.tasks import FULL_TASKS
+    from cabra_models.plant.tasks import FULL_TASKS
 
     arm, g = Arm(), torch.Generator().manual_seed(seed)
     out = {}
@@ -232,7 +233,7 @@ def test_a_few_steps_reduce_the_loss(batch):
 
 
 def test_code_entropy_weight_adds_the_trials_entropy(batch):
-    from cabra_models.segmentation import code_entropy
+    from cabra_models.networks.segmentation import code_entropy
 
     plain = _student()
     decided = _student(StudentConfig(n_hidden=16, n_codes=4, entropy_z=0.7, kl_z_over="batch"))
@@ -452,7 +453,8 @@ def test_fused_evaluation_path_records_the_core(batch):
 def test_ship_and_load_reproduce_the_shipped_evaluation(tmp_path, demos):
     import json
 
-    from cabra_models.shipped import load_student, ship_student
+    from cabra_models.persistence.zoo import load_student
+    from cabra_models.release.ship import ship_student
 
     tc = StudentTrainConfig(**{**SCHEDULE, "iterations": 3})
     train_student(tmp_path / "run", model_config=TINY, train_config=tc, data=_data(demos), progress=False)
@@ -465,7 +467,7 @@ def test_ship_and_load_reproduce_the_shipped_evaluation(tmp_path, demos):
         assert ours["tasks"][task]["hand_l1"] == pytest.approx(v["hand_l1"], rel=1e-6)
         assert list(ours["tasks"][task]["code_pair"]) == v["code_pair"]
     assert json.loads((folder / "snapshots.json").read_text()).keys() == {"iter_000003.safetensors"}
-    from cabra_models.shipped import load_student_snapshot, student_snapshots
+    from cabra_models.persistence.zoo import load_student_snapshot, student_snapshots
 
     assert list(student_snapshots(folder)) == [3]
     snap = load_student_snapshot(3, folder)  # float16 on disk: equal to the final weights to half precision
@@ -480,12 +482,12 @@ def test_ship_and_load_reproduce_the_shipped_evaluation(tmp_path, demos):
 
 
 def test_cli_flags_reach_the_configs(tmp_path, monkeypatch):
-    import cabra_models.training.student as ts
+    import cabra_models.cli.training as ts
     from cabra_models.cli import main
 
     seen = {}
     monkeypatch.setattr(ts, "train_student", lambda out, teacher, **kw: seen.update(kw, teacher=teacher))
-    monkeypatch.setattr("cabra_models.cli._teacher_from", lambda path: "teacher")
+    monkeypatch.setattr("cabra_models.cli.training.teacher_from", lambda path: "teacher")
     assert main(["-q", "train-student", "--out", str(tmp_path), "--iterations", "7", "--demo-noise", "true",
                  "--model-residual-form", "accumulate", "--model-use-adapters", "false", "--model-diayn", "0"]) == 0
     assert seen["train_config"].iterations == 7 and seen["train_config"].demo_noise is True
@@ -498,9 +500,9 @@ def test_shipped_student_reproduces_its_shipped_evaluation():
     deterministic (noise-free, 32 test directions, every delay)."""
     import json
 
-    from cabra_models.rollout import record_demonstrations
-    from cabra_models.shipped import STUDENT_DIR, load_student, load_teacher
-    from cabra_models.tasks import DELAYS, direction_grid
+    from cabra_models.experiments.rollout import record_demonstrations
+    from cabra_models.persistence.zoo import STUDENT_DIR, load_student, load_teacher
+    from cabra_models.plant.tasks import DELAYS, direction_grid
 
     shipped = json.loads((STUDENT_DIR / "config.json").read_text())["evaluation"]
     heldout = record_demonstrations(load_teacher(), tasks=["FullReach", "Figure8"], delays=DELAYS,
@@ -593,7 +595,7 @@ def test_task_blind_floor_is_no_worse_than_any_other_common_path():
     tasks, so no other task-blind path (the mean, or any one task's own path) scores lower."""
     from types import SimpleNamespace
 
-    from cabra_models.evaluate import task_blind_floor
+    from cabra_models.experiments.evaluate import task_blind_floor
 
     gen = torch.Generator().manual_seed(0)
     hands = torch.randn(5, 4, 7, 2, generator=gen)  # (task, trial, sample, xy)

@@ -11,9 +11,9 @@ import time
 import numpy as np
 import pytest
 
-from cabra_models.sweep import Job, gather, run_job, run_sweep
+from cabra_models.training.sweep import Job, gather, run_job, run_sweep
 
-DEMO = "cabra_models.sweep:demo_job"
+DEMO = "cabra_models.training.sweep:demo_job"
 
 
 def test_four_jobs_finish_on_a_local_cluster_and_gather(tmp_path):
@@ -44,7 +44,7 @@ def test_a_failing_job_is_reported_by_name_and_the_others_finish(tmp_path):
 
 def test_a_killed_job_resumes_from_its_checkpoint(tmp_path):
     job = Job("count", DEMO, {"scale": 1.0, "steps": 40, "sleep": 0.05}, 0)
-    code = (f"from cabra_models.sweep import Job, run_job; "
+    code = (f"from cabra_models.training.sweep import Job, run_job; "
             f"run_job(Job('count', {DEMO!r}, {job.config!r}, 0), {str(tmp_path)!r})")
     proc = subprocess.Popen([sys.executable, "-c", code])
     progress = tmp_path / job.key / "progress.json"
@@ -81,10 +81,9 @@ def test_cli_sweep_refuses_unknown_recipes_and_prints_the_ablation_table(tmp_pat
 
 
 def test_the_ablation_table_marks_transfers_of_other_weights_stale(monkeypatch, capsys):
-    import cabra_models.checkpoint
     from cabra_models.cli import main
 
-    monkeypatch.setattr(cabra_models.checkpoint, "weights_hash", lambda model: "re-shipped")
+    monkeypatch.setattr("cabra_models.cli.sweeps.weights_hash", lambda model: "re-shipped")
     assert main(["-q", "ablations"]) == 0
     out = capsys.readouterr().out
     assert "0.0074" not in out and "stale: no-diayn's transfer runs" in out
@@ -123,20 +122,22 @@ def test_a_student_job_kept_without_its_demonstrations_records_them_again_and_re
 
     import torch
 
-    import cabra_models.shipped
+    import cabra_models.training.recipes as recipes
     import cabra_models.training.student as student_training
+    from cabra_models.experiments.rollout import record_student_data
+    from cabra_models.networks.student import StudentConfig
+    from cabra_models.networks.teacher import Teacher, TeacherConfig
+    from cabra_models.plant.tasks import DELAYS, FULL_TASKS
     from cabra_models.runtime import seeded
-    from cabra_models.student import StudentConfig
-    from cabra_models.sweep import train_student_job
-    from cabra_models.tasks import DELAYS, FULL_TASKS
-    from cabra_models.teacher import Teacher, TeacherConfig
+    from cabra_models.training.recipes import train_student_job
 
     with seeded(0):
         teacher = Teacher(TeacherConfig(n_hidden=8))  # stands in for the shipped teacher
-    monkeypatch.setattr(cabra_models.shipped, "load_teacher", lambda *a, **k: teacher)
+    monkeypatch.setattr(recipes, "load_teacher", lambda *a, **k: teacher)
     # two tasks at one delay keep the test short; the seeds and the rest of the recording are the job's
-    few = functools.partial(student_training.record_student_data, tasks=FULL_TASKS[:2], delays=DELAYS[:1])
-    monkeypatch.setattr(student_training, "record_student_data", few)
+    few = functools.partial(record_student_data, tasks=FULL_TASKS[:2], delays=DELAYS[:1])
+    for module in (recipes, student_training):  # the job records them again; a fresh run records them first
+        monkeypatch.setattr(module, "record_student_data", few)
     train = dict(iterations=2, batch_size=4, warm_iterations=1, eval_every=0, checkpoint_every=1, snapshot_every=0,
                  demo_noise=True, demo_seed=3)  # noisy demonstrations: the recording depends on its seed
     config = {"model": dataclasses.asdict(StudentConfig(n_hidden=16, n_codes=4)), "train": train}

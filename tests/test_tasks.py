@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from cabra_models import tasks
-from cabra_models.arm import START_POSTURE, fingertip
+from cabra_models.plant import tasks
+from cabra_models.plant.arm import START_POSTURE, fingertip
 
 PHI = tasks.direction_grid("test")  # 32 directions
 X0 = fingertip(np.asarray(START_POSTURE))
@@ -268,7 +268,7 @@ def test_bad_input_names_expected_and_got(call, error, words):
 
 
 def test_task_weights_steer_the_training_mix_and_are_checked():
-    from cabra_models.tasks import TASKS, sample_training_batch
+    from cabra_models.plant.tasks import TASKS, sample_training_batch
 
     w = [0.0] * len(TASKS)
     w[8] = 1.0

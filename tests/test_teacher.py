@@ -7,12 +7,12 @@ import json
 import pytest
 import torch
 
-from cabra_models.checkpoint import CheckpointError, load_checkpoint, load_shipped
-from cabra_models.shipped import TEACHER_DIR, load_teacher
-from cabra_models.tasks import make_batch
-from cabra_models.teacher import Teacher, TeacherConfig
 import cabra_models.training.teacher as train_module
-from cabra_models.evaluate import evaluate_teacher
+from cabra_models.experiments.evaluate import evaluate_teacher
+from cabra_models.networks.teacher import Teacher, TeacherConfig
+from cabra_models.persistence.checkpoint import CheckpointError, load_checkpoint, load_shipped
+from cabra_models.persistence.zoo import TEACHER_DIR, load_teacher
+from cabra_models.plant.tasks import make_batch
 from cabra_models.training.loop import NonFiniteLoss
 from cabra_models.training.teacher import TeacherTrainConfig as TrainConfig
 from cabra_models.training.teacher import parse_task_weights, train_teacher
@@ -137,7 +137,7 @@ def test_truncated_or_foreign_checkpoints_are_refused(tmp_path):
 
 
 def test_shipped_files_with_a_bad_checksum_are_refused(tmp_path):
-    from cabra_models.checkpoint import ship_model
+    from cabra_models.persistence.checkpoint import ship_model
 
     folder = ship_model(tmp_path / "t", kind="teacher", config=TINY, model=Teacher(TINY), history={"eval": []})
     load_shipped(folder, "teacher")

@@ -1,4 +1,4 @@
-"""Compositional transfer (cabra_models.transfer) on tiny networks: the soft-weighted student decoder
+"""Compositional transfer (cabra_models.experiments.transfer) on tiny networks: the soft-weighted student decoder
 against plain autograd, what each network reads, frozen networks, the hard forward, batched seeds
 against separate runs, determinism, the dataset, and Figures 6, S1 and S4 from stand-in data."""
 from __future__ import annotations
@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from cabra_models import transfer as tr
-from cabra_models.rollout import record_demonstrations
+from cabra_models.experiments import transfer as tr
+from cabra_models.experiments.rollout import record_demonstrations
+from cabra_models.networks.student import Student, StudentConfig
+from cabra_models.networks.teacher import Teacher, TeacherConfig, hand_l1
+from cabra_models.plant.tasks import CUE_SLICE, make_batch, ood_batch
 from cabra_models.runtime import seeded
-from cabra_models.student import Student, StudentConfig
-from cabra_models.tasks import CUE_SLICE, make_batch, ood_batch
-from cabra_models.teacher import Teacher, TeacherConfig, hand_l1
 
 
 def _teacher(seed=0):
@@ -210,7 +210,7 @@ def standin(tmp_path_factory):
 def test_dataset_is_labelled_with_provenance(standin):
     import json
 
-    from cabra_models.checkpoint import weights_hash
+    from cabra_models.persistence.checkpoint import weights_hash
 
     path, ds, nets = standin
     back = tr.load_transfer(path)
@@ -235,8 +235,8 @@ def test_the_command_writes_and_prints(standin, tmp_path, capsys, monkeypatch):
     from cabra_models import cli
 
     _, _, nets = standin
-    monkeypatch.setattr(cli, "_teacher_from", lambda path: nets["teacher"])
-    monkeypatch.setattr("cabra_models.shipped.load_student", lambda: nets["student"])
+    monkeypatch.setattr("cabra_models.cli.transfer.teacher_from", lambda path: nets["teacher"])
+    monkeypatch.setattr("cabra_models.persistence.zoo.load_student", lambda: nets["student"])
     out = tmp_path / "t.nc"
     assert cli.main(["-q", "transfer", "--out", str(out), "--steps", "2", "--seeds", "2",
                      "--targets", "two_petal", "--variants", "hard"]) == 0
@@ -273,7 +273,7 @@ def test_append_builds_the_set_in_parts(standin, tmp_path, monkeypatch):
     from cabra_models import cli
 
     _, _, nets = standin
-    monkeypatch.setattr(cli, "_teacher_from", lambda path: nets["teacher"])
+    monkeypatch.setattr("cabra_models.cli.transfer.teacher_from", lambda path: nets["teacher"])
     out = tmp_path / "parts.nc"
     base = ["-q", "transfer", "--out", str(out), "--steps", "2", "--seeds", "2", "--networks", "teacher"]
     assert cli.main(base + ["--targets", "two_petal", "--variants", "soft"]) == 0
@@ -352,25 +352,25 @@ def test_merged_results_keep_network_names_longer_than_a_loaded_files(tmp_path):
 
 def test_a_reshipped_network_is_refused_before_it_runs_and_replaced_with_replace(standin, tmp_path, monkeypatch):
     from cabra_models import cli
-    from cabra_models.teacher import TeacherConfig
+    from cabra_models.networks.teacher import TeacherConfig
 
     _, _, nets = standin
     out = tmp_path / "parts.nc"
     base = ["-q", "transfer", "--out", str(out), "--steps", "1", "--seeds", "1", "--networks", "teacher",
             "--variants", "soft"]
-    monkeypatch.setattr(cli, "_teacher_from", lambda path: nets["teacher"])
+    monkeypatch.setattr("cabra_models.cli.transfer.teacher_from", lambda path: nets["teacher"])
     assert cli.main(base + ["--targets", "two_petal"]) == 0
     assert cli.main(base + ["--append", "--targets", "butterfly"]) == 0
     torch.manual_seed(5)
     reshipped = tr.Teacher(TeacherConfig(n_hidden=nets["teacher"].config.n_hidden))
-    monkeypatch.setattr(cli, "_teacher_from", lambda path: reshipped)
+    monkeypatch.setattr("cabra_models.cli.transfer.teacher_from", lambda path: reshipped)
     ran = []
     monkeypatch.setattr(tr, "run_transfer", lambda *a, **k: ran.append(1))
     with pytest.raises(SystemExit):  # refused at the check, before any run
         cli.main(base + ["--append", "--targets", "two_petal"])
     assert not ran
     monkeypatch.undo()
-    monkeypatch.setattr(cli, "_teacher_from", lambda path: reshipped)
+    monkeypatch.setattr("cabra_models.cli.transfer.teacher_from", lambda path: reshipped)
     assert cli.main(base + ["--append", "--replace", "--targets", "two_petal"]) == 0
     ds = tr.load_transfer(out)
     assert ds.attrs["weights_hash_teacher"] == tr.weights_hash(reshipped)
@@ -380,17 +380,22 @@ def test_a_reshipped_network_is_refused_before_it_runs_and_replaced_with_replace
 
 
 def test_drop_networks_keeps_the_others_and_their_parts():
+    """Each merged part records what it ran; dropping a network drops the parts that ran only it."""
+    import json
+
     nets = {"teacher": _teacher(), "student": _student()}
     parts = tr.merge_transfer(
         tr.run_transfer({"teacher": nets["teacher"]}, targets=["two_petal"], variants=["soft"], seeds=[0],
                         config=tr.TransferConfig(steps=1), progress=False),
         tr.run_transfer({"student": nets["student"]}, targets=["two_petal"], variants=["soft"], seeds=[0],
                         config=tr.TransferConfig(steps=1), progress=False))
-    parts.attrs["parts"] = __import__("json").dumps([
-        {"command": "python -m cabra_models transfer --networks teacher --out a.nc"},
-        {"command": "python -m cabra_models transfer --networks student --student-name student --out a.nc"}])
+    recorded = json.loads(parts.attrs["parts"])
+    assert [p["ran"] for p in recorded] == [{"networks": [n], "targets": ["two_petal"], "variants": ["soft"]}
+                                            for n in ("teacher", "student")]
+    unknown = {"command": "a part recorded before parts said what they ran"}
+    parts.attrs["parts"] = json.dumps(recorded + [unknown])
     kept = tr.drop_networks(parts, ["student"])
     assert kept.network.values.tolist() == ["teacher"] and "weights_hash_student" not in kept.attrs
-    assert [p["command"].split()[5] for p in __import__("json").loads(kept.attrs["parts"])] == ["teacher"]
+    assert json.loads(kept.attrs["parts"]) == [recorded[0], unknown]  # what cannot be told to be the student's stays
     with pytest.raises(ValueError, match="no runs"):
         tr.drop_networks(kept, ["teacher"])

@@ -3,7 +3,7 @@
     python tools/same_student_run.py run TREE OUT [--iterations 200]
     python tools/same_student_run.py compare OUT_A OUT_B
 
-``run`` trains the No-DIAYN recipe (``cabra_models.recipes``, "no-diayn") from seed 0 on the shipped
+``run`` trains the No-DIAYN recipe (``cabra_models.training.recipes``, "no-diayn") from seed 0 on the shipped
 teacher's demonstrations, with the cabra of the checkout at ``TREE`` first on ``sys.path``, one
 thread, logging every iteration's losses. ``compare`` prints, for each logged loss part, the
 largest relative difference between the two runs and the iteration where it occurred: the check

@@ -1,15 +1,24 @@
 """Train a tiny teacher and a tiny student for 50 iterations with whichever cabra is on sys.path[0]; save weights."""
-import sys, torch
+import sys
+
+import torch
+
 sys.path.insert(0, sys.argv[1])
 out = sys.argv[2]
-from cabra_models.teacher import Teacher, TeacherConfig
-from cabra_models.student import StudentConfig
+from cabra_models.networks.student import StudentConfig
+from cabra_models.networks.teacher import Teacher, TeacherConfig
+
 try:
-    from cabra_models.training.teacher import TeacherTrainConfig as TC, train_teacher
-    from cabra_models.training.student import StudentTrainConfig as SC, train_student, record_student_data
+    from cabra_models.experiments.rollout import record_student_data
+    from cabra_models.training.student import StudentTrainConfig as SC
+    from cabra_models.training.student import train_student
+    from cabra_models.training.teacher import TeacherTrainConfig as TC
+    from cabra_models.training.teacher import train_teacher
 except ImportError:
-    from cabra_models.train import TrainConfig as TC, train_teacher
-    from cabra_models.train_student import StudentTrainConfig as SC, train_student, record_student_data
+    from cabra_models.train import TrainConfig as TC
+    from cabra_models.train import train_teacher
+    from cabra_models.train_student import StudentTrainConfig as SC
+    from cabra_models.train_student import record_student_data, train_student
 import cabra_models; print(cabra_models.__file__)
 t = train_teacher(out + "/t", TeacherConfig(n_hidden=16), TC(iterations=50, warm_iterations=20, batch_size=4, eval_every=25, seed=3, lr=3e-3), progress=False)
 torch.manual_seed(0)

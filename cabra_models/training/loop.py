@@ -40,8 +40,12 @@ import torch
 from tqdm.auto import tqdm
 
 from cabra_models import __version__
-from cabra_models.arm import NonFiniteExcitation
-from cabra_models.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
+from cabra_models.persistence.checkpoint import (
+    atomic_write_json,
+    load_checkpoint,
+    save_checkpoint,
+)
+from cabra_models.plant.arm import NonFiniteExcitation
 from cabra_models.runtime import torch_settings
 
 __all__ = ["NonFiniteLoss", "TrainConfig", "Trainer", "TrainingJob", "iteration_seed"]

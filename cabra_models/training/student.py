@@ -17,7 +17,6 @@ Weight snapshots (``out_dir/snapshots/iter_XXXXXX.safetensors``) are kept every 
 from __future__ import annotations
 
 import dataclasses
-import io
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping
@@ -25,16 +24,28 @@ from typing import Mapping
 import numpy as np
 import torch
 
-from cabra_models.checkpoint import CheckpointError, atomic_write_bytes, load_checkpoint, load_weights
-from cabra_models.evaluate import adapter_ranks, evaluate_student
-from cabra_models.rollout import Demonstrations, batch_from_demonstrations, group_by_delay, record_demonstrations
+from cabra_models.experiments.evaluate import adapter_ranks, evaluate_student
+from cabra_models.experiments.rollout import (
+    batch_from_demonstrations,
+    group_by_delay,
+    record_student_data,
+)
+from cabra_models.networks.student import Student, StudentBatch, StudentConfig
+from cabra_models.persistence.checkpoint import CheckpointError
+from cabra_models.persistence.demonstrations import (
+    load_demonstrations,
+    save_demonstrations,
+)
 from cabra_models.runtime import rng_preserved, seeded
-from cabra_models.student import Student, StudentBatch, StudentConfig
-from cabra_models.tasks import DELAYS, FULL_TASKS, direction_grid
-from cabra_models.training.loop import JobBase, TrainConfig, Trainer, iteration_seed, resumed_configs
+from cabra_models.training.loop import (
+    JobBase,
+    TrainConfig,
+    Trainer,
+    iteration_seed,
+    resumed_configs,
+)
 
-__all__ = ["StudentTrainConfig", "load_demonstrations", "load_student_checkpoint", "record_heldout",
-           "record_student_data", "train_student"]
+__all__ = ["StudentTrainConfig", "train_student"]
 
 KIND = "student"
 #: fields that student checkpoints written before the loops were one carried over from the teacher's
@@ -64,56 +75,6 @@ class StudentTrainConfig(TrainConfig):
                     raise CheckpointError(f"stored student schedule sets {name}={value!r}, which the student "
                                           f"never used; expected {default!r}")
         return cls(**stored)
-
-
-# ---------------------------------------------------------------------- data
-def record_student_data(teacher, *, repeats: int = 1, noise: bool = False, seed: int = 0,
-                        delays=DELAYS, tasks=FULL_TASKS) -> dict[str, dict]:
-    """Training (16 training directions) and held-out (32 test directions, noise-free) demonstrations.
-
-    Example
-    -------
-    >>> from cabra_models.teacher import Teacher, TeacherConfig
-    >>> data = record_student_data(Teacher(TeacherConfig(n_hidden=8)), tasks=["FullReach"], delays=[25])
-    >>> data["train"]["FullReach", 25].obs.shape[0], data["heldout"]["FullReach", 25].obs.shape[0]
-    (16, 32)
-    """
-    train = record_demonstrations(teacher, tasks=tasks, delays=delays, repeats=repeats, noise=noise, seed=seed)
-    return {"train": train, "heldout": record_heldout(teacher, seed=seed, delays=delays, tasks=tasks)}
-
-
-def record_heldout(teacher, *, seed: int = 0, delays=DELAYS, tasks=FULL_TASKS) -> dict:
-    """The students' held-out demonstrations (32 test directions, every delay, noise off, seed
-    ``seed + 1``), as :func:`record_student_data` records them."""
-    return record_demonstrations(teacher, tasks=tasks, delays=delays, directions=direction_grid("test"),
-                                 noise=False, seed=seed + 1)
-
-
-def save_demonstrations(path: str | Path, data: Mapping[str, Mapping]) -> None:
-    """Write ``{"train": demos, "heldout": demos}`` atomically (read back by :func:`load_demonstrations`)."""
-    payload = {split: [dataclasses.asdict(d) for d in demos.values()] for split, demos in data.items()}
-    buf = io.BytesIO()
-    torch.save({"format": 1, "kind": "student-demonstrations", **payload}, buf)
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def load_demonstrations(path: str | Path) -> dict[str, dict]:
-    """Read ``demonstrations.pt`` of a student run: ``{"train": {...}, "heldout": {...}}``."""
-    path = Path(path)
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:
-        raise CheckpointError(f"demonstrations {path} cannot be read ({err})") from err
-    if payload.get("kind") != "student-demonstrations":
-        raise CheckpointError(f"{path} does not hold student demonstrations")
-
-    def read(d: dict) -> Demonstrations:
-        if "task_inputs" in d:  # written before the field was named for what it holds
-            d = {**{k: v for k, v in d.items() if k != "task_inputs"}, "cues": d["task_inputs"]}
-        return Demonstrations(**d)
-
-    return {split: {(d["task"], d["delay_steps"]): read(d) for d in payload[split]}
-            for split in ("train", "heldout")}
 
 
 class DemonstrationSampler:
@@ -242,16 +203,3 @@ def train_student(out_dir: str | Path, teacher=None, model_config: StudentConfig
     return Trainer(job, out_dir, progress=progress).run(resume=resume, stop_after=stop_after)
 
 
-def load_student_checkpoint(path: str | Path) -> Student:
-    """Rebuild a student from a training checkpoint (``checkpoint.pt`` or ``best.pt``), in eval mode.
-
-    Example
-    -------
-    >>> student = load_student_checkpoint("runs/student/best.pt")     # doctest: +SKIP
-    """
-    payload = load_checkpoint(path, kind=KIND)
-    with rng_preserved():  # the initialisation is overwritten: it must not move the caller's generator
-        student = Student(StudentConfig(**payload["config"]))
-    student = load_weights(student, payload["model"], path)
-    student.eval()
-    return student

@@ -4,12 +4,12 @@ Each iteration draws ``tasks_per_step`` one-task batches (task, delay, speed and
 the iteration's seed; tasks uniformly, by fixed ``task_weights``, or by the error-proportional
 ``curriculum``), runs them in closed loop with the teacher's training noise and adds their
 gradients into one Adam step. Every ``eval_every`` iterations the held-out hand L1 per task
-(:func:`~cabra_models.evaluate.evaluate_teacher`) goes into the history.
+(:func:`~cabra_models.experiments.evaluate.evaluate_teacher`) goes into the history.
 
 Example
 -------
 >>> import tempfile
->>> from cabra_models.teacher import TeacherConfig
+>>> from cabra_models.networks.teacher import TeacherConfig
 >>> cfg = TeacherTrainConfig(iterations=2, warm_iterations=0, batch_size=2, eval_every=0, log_every=1)
 >>> teacher = train_teacher(tempfile.mkdtemp(), TeacherConfig(n_hidden=8), cfg, progress=False)
 >>> teacher.config.n_hidden
@@ -24,14 +24,23 @@ from typing import Any
 import numpy as np
 import torch
 
-from cabra_models.checkpoint import load_checkpoint, load_weights
-from cabra_models.evaluate import evaluate_teacher, summarise_teacher
+from cabra_models.experiments.evaluate import evaluate_teacher, summarise_teacher
+from cabra_models.networks.teacher import Teacher, TeacherConfig
+from cabra_models.plant.tasks import (
+    TASK_NAMES,
+    sample_training_batch,
+    task_probabilities,
+)
 from cabra_models.runtime import rng_preserved, seeded
-from cabra_models.tasks import TASK_NAMES, sample_training_batch, task_probabilities
-from cabra_models.teacher import Teacher, TeacherConfig
-from cabra_models.training.loop import JobBase, TrainConfig, Trainer, iteration_seed, resumed_configs
+from cabra_models.training.loop import (
+    JobBase,
+    TrainConfig,
+    Trainer,
+    iteration_seed,
+    resumed_configs,
+)
 
-__all__ = ["TeacherTrainConfig", "load_teacher_checkpoint", "parse_task_weights", "train_teacher"]
+__all__ = ["TeacherTrainConfig", "parse_task_weights", "train_teacher"]
 
 KIND = "teacher"
 
@@ -173,9 +182,3 @@ def train_teacher(out_dir: str | Path, model_config: TeacherConfig | None = None
     return Trainer(job, out_dir, progress=progress).run(resume=resume, stop_after=stop_after)
 
 
-def load_teacher_checkpoint(path: str | Path) -> Teacher:
-    """Rebuild a teacher from a training checkpoint (``checkpoint.pt`` or ``best.pt``)."""
-    payload = load_checkpoint(path, kind=KIND)
-    with rng_preserved():  # the initialisation is overwritten: it must not move the caller's generator
-        teacher = Teacher(TeacherConfig(**payload["config"]))
-    return load_weights(teacher, payload["model"], path)

@@ -2,7 +2,7 @@
 
 The paper's transfer test (§4.4, App. A.4 "Transfer optimization"). A network is frozen and a
 logit matrix ``theta`` (S, L, 10), one row of L steps per initialisation seed, is optimised so that
-the hand follows an out-of-distribution target (:func:`cabra_models.tasks.ood_path`: "two_petal",
+the hand follows an out-of-distribution target (:func:`cabra_models.plant.tasks.ood_path`: "two_petal",
 "butterfly")::
 
     soft:  w_t = softmax(theta_t / tau)                               (S, L, 10), tau = 0.5
@@ -18,7 +18,7 @@ the run it would follow alone (``tests/test_transfer.py`` checks this against se
 
 What each network reads during transfer
 ---------------------------------------
-One trial of :func:`cabra_models.tasks.ood_batch` (direction ``phi = 0``, delay D = 50, T = 200:
+One trial of :func:`cabra_models.plant.tasks.ood_batch` (direction ``phi = 0``, delay D = 50, T = 200:
 L = 300 steps, stable [0, 25), delay [25, 75), movement [75, 275), hold [275, 300)), the inputs of
 a full task with a 200-step movement, i.e. of the student's compound trials. Each network reads
 the task inputs with the one-step lag it was trained with (``TrialBatch.inputs_as_read``: at
@@ -38,7 +38,7 @@ The policy then enters as follows:
 - **student**: ``Delta(h_t) = sum_k w_t[k] Delta_k(h_t)`` over all ten adapters, no phase mask
   and no segments (``Student.decode_weights``); its decoder reads the same four cue columns as
   read, ``batch.inputs_as_read[..., CUE_SLICE]``, exactly as
-  :func:`cabra_models.rollout.record_demonstrations` builds a demonstration's cues from what the
+  :func:`cabra_models.experiments.rollout.record_demonstrations` builds a demonstration's cues from what the
   teacher read. Its encoder takes no part.
 
 The policy covers every step of the trial (``policy_span="trial"``), not only the movement: in
@@ -48,7 +48,7 @@ step of preparation reads an interface setting they know; with ``policy_span="mo
 policy has T = 200 rows and the steps before the movement read its first row, the hold its last
 (the README gives what that changes).
 
-The loss is the hand L1 (|dx| + |dy|, :func:`cabra_models.teacher.hand_l1`) over the whole trial
+The loss is the hand L1 (|dx| + |dy|, :func:`cabra_models.networks.teacher.hand_l1`) over the whole trial
 (the reset sample and the L steps; home before the movement, the path during it, its last point
 during the hold), as both networks were trained. The loss curve holds the loss of the policy after
 k updates, k = 0 .. n_steps; "final" is its last entry (the policy after all updates), whose hand
@@ -72,7 +72,7 @@ noise makes the seeds real restarts).
 
 Example
 -------
->>> from cabra_models.teacher import Teacher, TeacherConfig
+>>> from cabra_models.networks.teacher import Teacher, TeacherConfig
 >>> net = Teacher(TeacherConfig(n_hidden=8))
 >>> run = optimise_policy(net, "two_petal", seeds=[0, 1], config=TransferConfig(steps=2), progress=False)
 >>> run.loss.shape, run.hand.shape, run.weights.shape        # (S, steps+1), (S, L+1, 2), (S, L, 10)
@@ -93,9 +93,11 @@ import torch
 import torch.nn.functional as F
 
 from cabra_models import __version__
-from cabra_models.checkpoint import weights_hash
-from cabra_models.student import Student
-from cabra_models.tasks import (
+from cabra_models.networks.student import Student
+from cabra_models.networks.teacher import Teacher
+from cabra_models.persistence.checkpoint import weights_hash
+from cabra_models.persistence.zoo import DATA_DIR
+from cabra_models.plant.tasks import (
     CUE_SLICE,
     FULL_TASKS,
     N_RULES,
@@ -104,9 +106,9 @@ from cabra_models.tasks import (
     RULE_SLICE,
     TASK_NAMES,
     TrialBatch,
+    get_task,
     ood_batch,
 )
-from cabra_models.teacher import Teacher
 
 __all__ = [
     "NETWORKS",
@@ -143,10 +145,10 @@ TARGET_STEPS: dict[str, int] = {"two_petal": 350, "butterfly": 600}
 VARIANTS = ("soft", "hard")
 NETWORKS = ("teacher", "student")
 N_INTERFACES = N_RULES  # ten rules for the teacher, ten codes for the student
-#: the shipped result: python -m cabra_models transfer
-TRANSFER_DIR = Path(__file__).resolve().parent.parent / "data" / "transfer"
+#: the shipped results (the zoo's data folder, :data:`cabra_models.persistence.zoo.DATA_DIR`)
+TRANSFER_DIR = DATA_DIR / "transfer"
 TRANSFER_FILE = TRANSFER_DIR / "transfer.nc"
-COMMAND = "python -m cabra_models transfer"
+COMMAND = "python -m cabra_models transfer --out data/transfer/transfer.nc"
 
 
 @dataclass(frozen=True)
@@ -269,7 +271,7 @@ def policy_weights(logits: torch.Tensor, tau: float, variant: str) -> torch.Tens
 
 
 def transfer_batch(target: str, n: int, config: TransferConfig = TransferConfig()) -> TrialBatch:
-    """``n`` identical trials of ``target`` (:func:`cabra_models.tasks.ood_batch`, direction and delay
+    """``n`` identical trials of ``target`` (:func:`cabra_models.plant.tasks.ood_batch`, direction and delay
     from ``config``).
 
     With ``config.segment_steps`` other than 50 each segment is resampled (linearly, along its own
@@ -332,7 +334,7 @@ def interface_rollout(net, batch: TrialBatch, w: torch.Tensor, *, fused: bool = 
 
     Example
     -------
-    >>> from cabra_models.teacher import TeacherConfig
+    >>> from cabra_models.networks.teacher import TeacherConfig
     >>> batch = ood_batch("two_petal", [0.0])
     >>> w = torch.full((1, batch.n_steps, 10), 0.1)
     >>> interface_rollout(Teacher(TeacherConfig(n_hidden=8)), batch, w).shape
@@ -350,7 +352,7 @@ def interface_rollout(net, batch: TrialBatch, w: torch.Tensor, *, fused: bool = 
 
 
 #: the training task and half (0 extension, 1 retraction) each out-of-distribution segment is taken
-#: from (:func:`cabra_models.tasks.ood_path`)
+#: from (:func:`cabra_models.plant.tasks.ood_path`)
 SEGMENT_SOURCES: dict[str, tuple[str, int]] = {
     "straight_out": ("FullReach", 0), "straight_back": ("FullReach", 1), "clk_out": ("FullCircleClk", 0),
     "clk_back": ("FullCircleClk", 1), "cclk_back": ("FullCircleCClk", 1), "fig8_out": ("Figure8", 0),
@@ -361,7 +363,6 @@ def source_interfaces(net, code_pairs: Mapping[str, Sequence[int]] | None = None
     """(task, half) -> the interface that drives it: the task's rule for the teacher (both halves), the
     natural (extension, retraction) code pair for the student (``code_pairs``: task -> pair, e.g. from
     the shipped evaluation)."""
-    from cabra_models.tasks import get_task
 
     if network_kind(net) == "teacher":
         return {(t, h): get_task(t).rule for t, _ in SEGMENT_SOURCES.values() for h in (0, 1)}
@@ -376,7 +377,7 @@ def composed_policy(target: str, interfaces: Mapping[tuple[str, int], int], batc
 
     Example
     -------
-    >>> from cabra_models.teacher import TeacherConfig
+    >>> from cabra_models.networks.teacher import TeacherConfig
     >>> b = ood_batch("two_petal", [0.0])
     >>> w = composed_policy("two_petal", source_interfaces(Teacher(TeacherConfig(n_hidden=8))), b, 10)
     >>> w[[0, 100, 150, 200, 250, 299]].argmax(-1).tolist()   # delay, the 4 segments, the hold
@@ -490,7 +491,7 @@ def run_transfer(networks: Mapping[str, object], *, targets: Sequence[str] = tup
 
     Example
     -------
-    >>> from cabra_models.teacher import TeacherConfig
+    >>> from cabra_models.networks.teacher import TeacherConfig
     >>> ds = run_transfer({"teacher": Teacher(TeacherConfig(n_hidden=8))}, targets=["two_petal"],
     ...                   variants=["hard"], seeds=[0], config=TransferConfig(steps=1), progress=False)
     >>> ds["loss"].dims
@@ -541,6 +542,7 @@ def transfer_dataset(runs: Mapping[tuple[str, str, str], TransferRun], networks:
     attrs = {
         "title": "compositional transfer: policies over frozen networks' task interfaces",
         "command": COMMAND,
+        "ran": json.dumps({"networks": names, "targets": targets, "variants": variants}),
         "cabra_version": __version__,
         "steps_per_target": json.dumps({t: config.n_steps(t) for t in targets}),
         "go_step": int(probe.go_step),
@@ -590,7 +592,19 @@ def load_transfer(path: str | Path = TRANSFER_FILE):
         return ds.load()
 
 
-_RUN_ATTRS = ("command", "wall_seconds")  # attrs of one invocation, kept per part when datasets merge
+#: attrs of one invocation, kept per part (``attrs["parts"]``) when datasets merge: the command line,
+#: its wall time and what it ran (``{"networks": [...], "targets": [...], "variants": [...]}``)
+_RUN_ATTRS = ("command", "wall_seconds", "ran")
+
+
+def _part(attrs: Mapping) -> dict:
+    """One invocation's record from a dataset's attrs (``ran`` decoded from its JSON)."""
+    return {k: json.loads(attrs[k]) if k == "ran" else attrs[k] for k in _RUN_ATTRS if k in attrs}
+
+
+def _parts(attrs: Mapping) -> list[dict]:
+    """The invocations that made a dataset: its merged ``parts``, or itself as the one part."""
+    return json.loads(attrs["parts"]) if attrs.get("parts") else [_part(attrs)]
 
 
 def drop_networks(ds, names):
@@ -600,7 +614,7 @@ def drop_networks(ds, names):
 
     Example
     -------
-    >>> from cabra_models.teacher import TeacherConfig
+    >>> from cabra_models.networks.teacher import TeacherConfig
     >>> nets = {"teacher": Teacher(TeacherConfig(n_hidden=8)), "other": Teacher(TeacherConfig(n_hidden=8))}
     >>> ds = run_transfer(nets, targets=["two_petal"], variants=["soft"], seeds=[0], config=TransferConfig(steps=1),
     ...                   progress=False)
@@ -615,15 +629,12 @@ def drop_networks(ds, names):
                          f"{ds.network.values.tolist()})")
     out = ds.sel(network=keep)
     attrs = {k: v for k, v in ds.attrs.items() if k not in {f"weights_hash_{n}" for n in names}}
-    if "parts" in attrs:
-        from cabra_models.cli import transfer_command_networks  # the parts are CLI invocations: read them as it does
-
-        parts = []
-        for part in json.loads(attrs["parts"]):
-            ran = transfer_command_networks(part.get("command", ""))
-            if not ran or not ran <= names:  # a part that ran others, or that cannot be read, stays
-                parts.append(part)
-        attrs["parts"] = json.dumps(parts)
+    if "parts" in attrs:  # a part that ran only dropped networks goes; one that does not say what it ran stays
+        attrs["parts"] = json.dumps([p for p in json.loads(attrs["parts"])
+                                     if not (p.get("ran", {}).get("networks") and set(p["ran"]["networks"]) <= names)])
+    elif "ran" in attrs:
+        ran = json.loads(attrs["ran"])
+        attrs["ran"] = json.dumps({**ran, "networks": [n for n in ran["networks"] if n not in names]})
     out.attrs = attrs
     return out
 
@@ -654,7 +665,7 @@ def merge_transfer(old, new):
 
     Example
     -------
-    >>> from cabra_models.teacher import TeacherConfig
+    >>> from cabra_models.networks.teacher import TeacherConfig
     >>> net = Teacher(TeacherConfig(n_hidden=8))
     >>> cfg = TransferConfig(steps=1)
     >>> a = run_transfer({"teacher": net}, targets=["two_petal"], variants=["soft"], seeds=[0], config=cfg, progress=False)
@@ -669,8 +680,7 @@ def merge_transfer(old, new):
     order = lambda dim: list(dict.fromkeys(old[dim].values.tolist() + new[dim].values.tolist()))
     merged = merged.reindex(network=order("network"), target=order("target"), variant=order("variant"))
     steps = {**json.loads(old.attrs["steps_per_target"]), **json.loads(new.attrs["steps_per_target"])}
-    parts = [p for d in (old, new) for p in json.loads(d.attrs.get("parts", "[]"))
-             or [{k: d.attrs[k] for k in _RUN_ATTRS if k in d.attrs}]]
+    parts = _parts(old.attrs) + _parts(new.attrs)
     attrs = {**old.attrs, **new.attrs, "steps_per_target": json.dumps(steps), "parts": json.dumps(parts)}
     for k in _RUN_ATTRS:
         attrs.pop(k, None)

@@ -21,6 +21,8 @@ from typing import Any
 import torch
 from safetensors.torch import load_file, save_file
 
+from cabra_models import __version__
+
 __all__ = ["CheckpointError", "atomic_write_bytes", "atomic_write_json", "load_checkpoint", "load_shipped",
            "load_weights", "save_checkpoint", "ship_model", "sha256", "weights_hash"]
 
@@ -134,7 +136,6 @@ def ship_model(folder: str | Path, *, kind: str, config: Any, model: torch.nn.Mo
     ``dtype=torch.float16`` stores the floating-point weights at half precision (half the size);
     :func:`load_shipped` casts them back to float32.
     """
-    from cabra_models import __version__
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

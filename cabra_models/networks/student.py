@@ -10,7 +10,7 @@ Encoder pass (reads the teacher's demonstration, never the rule)::
     z_m   = ST-GumbelSoftmax(phase_mask(code_head(r_m)) / tau_z)      (B, M, K) one-hot forward
     task  = task_head(r_{task_segment})                               (B, 5)
 
-Decoder pass (closed loop through :class:`~cabra_models.arm.Arm`; the LSTM weights detached, so
+Decoder pass (closed loop through :class:`~cabra_models.plant.arm.Arm`; the LSTM weights detached, so
 gradients flow through time but not into the recurrence)::
 
     x_t  = MLP_dec([task inputs_t (4), arm feedback_t (14)])
@@ -48,13 +48,26 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from cabra_models._kernels.student_decoder import fused_decoder
-from cabra_models.arm import STATE_LAYOUT, Arm
-from cabra_models.segmentation import (boundary_sample, code_entropy, kl_boundary, kl_codes_uniform, phase_mask,
-                                       phase_mask_logits, poisson_log_prior, segment_mask,
-                                       straight_through_gumbel)
-from cabra_models.tasks import FULL_TASKS, N_CUES
-from cabra_models.teacher import OBSERVATION_CUES, OBSERVATION_FEEDBACK, OBSERVATION_SIZE, hand_l1
+from cabra_models.networks._kernels.student_decoder import fused_decoder
+from cabra_models.networks.segmentation import (
+    boundary_sample,
+    code_entropy,
+    kl_boundary,
+    kl_codes_uniform,
+    phase_mask,
+    phase_mask_logits,
+    poisson_log_prior,
+    segment_mask,
+    straight_through_gumbel,
+)
+from cabra_models.networks.teacher import (
+    OBSERVATION_CUES,
+    OBSERVATION_FEEDBACK,
+    OBSERVATION_SIZE,
+    hand_l1,
+)
+from cabra_models.plant.arm import STATE_LAYOUT, Arm
+from cabra_models.plant.tasks import FULL_TASKS, N_CUES
 
 __all__ = ["DecoderRollout", "DecoderTerms", "Encoding", "Student", "StudentBatch", "StudentConfig"]
 
@@ -312,7 +325,7 @@ class Student(nn.Module):
 
         With one-hot (straight-through) codes only the selected adapters run at each step, and the
         whole rollout is one autograd node with a hand-written reverse pass
-        (:mod:`cabra_models._kernels.student_decoder`); the codes' straight-through gradient, which
+        (:mod:`cabra_models.networks._kernels.student_decoder`); the codes' straight-through gradient, which
         needs every adapter's output, is formed once from all steps after the loop. Soft codes take
         :meth:`decode_reference`, the plain-autograd rollout the fused path is tested against.
         """
@@ -345,10 +358,10 @@ class Student(nn.Module):
         """Closed-loop rollout under per-step adapter weights ``w`` (B, L, K) over all K codes.
 
         ``D_t = sum_k w[:, t, k] Delta_k(h_t)``, with no phase mask and no segments: the transfer
-        policy of :mod:`cabra_models.transfer` (soft weights, or one-hot ones for its hard
+        policy of :mod:`cabra_models.experiments.transfer` (soft weights, or one-hot ones for its hard
         variant). The decoder reads ``cues`` (B, L, 4) and its arm's feedback, as in :meth:`decode`.
 
-        ``fused`` runs :func:`~cabra_models._kernels.student_decoder.fused_decoder` with every code
+        ``fused`` runs :func:`~cabra_models.networks._kernels.student_decoder.fused_decoder` with every code
         as a slot (slot k holds code k in every row, segment weight 1): its forward adds
         ``w[:, t, k] Delta_k(h_t)`` for each slot and its reverse loop forms ``dL/dw[:, t, k]`` of
         every selected slot, i.e. of all codes, exactly. Each slot may take only its own code
@@ -424,7 +437,7 @@ class Student(nn.Module):
 
     def _decode_fused(self, terms: DecoderTerms, w: torch.Tensor, codes: torch.Tensor, sigma: torch.Tensor,
                       record_core: bool) -> DecoderRollout:
-        """The decoder through :func:`~cabra_models._kernels.student_decoder.fused_decoder` (one-hot
+        """The decoder through :func:`~cabra_models.networks._kernels.student_decoder.fused_decoder` (one-hot
         ``codes`` (B, M), their weights ``w`` (B, L, K))."""
         cfg, arm = self.config, self.arm
         B, L, _ = terms.pre.shape

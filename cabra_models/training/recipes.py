@@ -14,8 +14,8 @@ and, where it says so, the schedule changed:
 - ``one-adapter``: K = 1, one code for both segments (no phase mask, no DIAYN, no KL_z), short schedule;
 - ``no-adapters``: no adapter bank; the decoder loss may train the recurrence; no DIAYN, short schedule.
 
-:func:`jobs` turns recipes and seeds into :class:`~cabra_models.sweep.Job` s for
-:func:`~cabra_models.sweep.run_sweep`; ``tests/test_recipes.py`` holds every shipped model's
+:func:`jobs` turns recipes and seeds into :class:`~cabra_models.training.sweep.Job` s for
+:func:`~cabra_models.training.sweep.run_sweep`; ``tests/test_recipes.py`` holds every shipped model's
 stored config against its recipe.
 
 Example
@@ -32,12 +32,20 @@ Example
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
-from cabra_models.student import StudentConfig
-from cabra_models.sweep import Job
-from cabra_models.training.student import StudentTrainConfig
+from cabra_models.experiments.evaluate import evaluate_student
+from cabra_models.experiments.rollout import record_student_data
+from cabra_models.networks.student import StudentConfig
+from cabra_models.persistence.demonstrations import (
+    load_demonstrations,
+    save_demonstrations,
+)
+from cabra_models.persistence.zoo import load_student_checkpoint, load_teacher
+from cabra_models.training.student import StudentTrainConfig, train_student
+from cabra_models.training.sweep import Job
 
-__all__ = ["ABLATIONS", "DEPARTURES", "HEADLINE", "SHORT_SCHEDULE", "jobs", "recipe", "recipe_names"]
+__all__ = ["ABLATIONS", "DEPARTURES", "HEADLINE", "SHORT_SCHEDULE", "jobs", "recipe", "recipe_names", "train_student_job"]
 
 #: where the headline recipe departs from the paper's student: field -> (ours, the paper's, the
 #: measured reason). ``StudentConfig``'s defaults are the paper's but for ``normalize_inputs``
@@ -117,6 +125,26 @@ def recipe(name: str) -> dict:
 
 
 def jobs(names, seeds=(0,)) -> list[Job]:
-    """One training job per recipe and seed (``cabra_models.sweep:train_student_job``)."""
-    return [Job(name, "cabra_models.sweep:train_student_job", recipe(name), int(seed))
+    """One training job per recipe and seed (:func:`train_student_job`)."""
+    return [Job(name, "cabra_models.training.recipes:train_student_job", recipe(name), int(seed))
             for name in names for seed in seeds]
+
+
+def train_student_job(config: dict, seed: int, folder: Path) -> dict:
+    """Train a student (``config["model"]``, ``config["train"]`` dicts of config fields; the
+    shipped teacher's demonstrations) with ``seed`` in ``folder``, resuming its checkpoint, and
+    return its final held-out evaluation: ``mean``, ``worst`` and ``hand_l1_<task>``."""
+    train = StudentTrainConfig(**{**config.get("train", {}), "seed": seed})
+    resume = (folder / "checkpoint.pt").exists()
+    if resume and not (folder / "demonstrations.pt").exists():
+        # a checkpoint kept without its 26 MB of demonstrations (committed to resume elsewhere): a
+        # sweep job's are the shipped teacher's, recorded again bit for bit from the schedule's seeds
+        save_demonstrations(folder / "demonstrations.pt",
+                            record_student_data(load_teacher(), repeats=train.demo_repeats, noise=train.demo_noise,
+                                                seed=train.demo_seed))
+    train_student(folder, None if resume else load_teacher(), StudentConfig(**config.get("model", {})), train,
+                  resume=resume, progress=False)
+    ev = evaluate_student(load_student_checkpoint(folder / "checkpoint.pt"),
+                          load_demonstrations(folder / "demonstrations.pt")["heldout"])
+    return {"mean": ev["mean"], "worst": ev["worst"],
+            **{f"hand_l1_{t}": v["hand_l1"] for t, v in ev["tasks"].items()}}

@@ -56,8 +56,14 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from cabra_models._kernels.arm_physics import (P_SIZE, joint_acceleration, rollout_batch, rollout_batch_backward,
-                                              step_batch, step_batch_backward)
+from cabra_models.plant._physics import (
+    P_SIZE,
+    joint_acceleration,
+    rollout_batch,
+    rollout_batch_backward,
+    step_batch,
+    step_batch_backward,
+)
 
 __all__ = [
     "Arm",
@@ -174,7 +180,7 @@ class ArmParams:
         return (c11, c12, c12, 2 * self.m2 * self.l1 * self.l2g, self.m2 * self.l1 * self.l2g)
 
     def packed(self) -> np.ndarray:
-        """All constants as one float64 vector, in the order the kernels read them (offsets in :mod:`cabra_models._kernels.arm_physics`)."""
+        """All constants as one float64 vector, in the order the kernels read them (offsets in :mod:`cabra_models.plant._physics`)."""
         c11, c12, c22, m11, m12 = self._inertia_terms()
         f = np.float32 if self._derived_float32 else np.float64
         lmin, lmax, fvmax, slack = f(self.lmin), f(self.lmax), f(self.fvmax), f(self.slack_length)

@@ -19,7 +19,7 @@ machines can run it.
 Example
 -------
 >>> import tempfile
->>> jobs = [Job("demo", "cabra_models.sweep:demo_job", {"scale": s}, seed) for s in (1, 2) for seed in (0, 1)]
+>>> jobs = [Job("demo", "cabra_models.training.sweep:demo_job", {"scale": s}, seed) for s in (1, 2) for seed in (0, 1)]
 >>> report = run_sweep(jobs, tempfile.mkdtemp(), engine=None, progress=False)  # in this process
 >>> report.failed, len(report.finished)
 ({}, 4)
@@ -39,10 +39,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
-from cabra_models.checkpoint import atomic_write_json
+from cabra_models.persistence.checkpoint import atomic_write_json
 
-__all__ = ["WORKER_CONFIG", "Job", "SweepReport", "config_hash", "demo_job", "gather", "run_job", "run_sweep",
-           "train_student_job"]
+__all__ = ["WORKER_CONFIG", "Job", "SweepReport", "config_hash", "demo_job", "gather", "run_job", "run_sweep"]
 
 log = logging.getLogger(__name__)
 
@@ -263,30 +262,3 @@ def demo_job(config: dict, seed: int, folder: Path) -> dict:
     return {"value": float(config["scale"]) * (seed + 1), "resumed_from": start}
 
 
-def train_student_job(config: dict, seed: int, folder: Path) -> dict:
-    """Train a student (``config["model"]``, ``config["train"]`` dicts of config fields; the
-    shipped teacher's demonstrations) with ``seed`` in ``folder``, resuming its checkpoint, and
-    return its final held-out evaluation: ``mean``, ``worst`` and ``hand_l1_<task>``."""
-    from cabra_models.shipped import load_teacher
-    from cabra_models.student import StudentConfig
-    from cabra_models.training.student import StudentTrainConfig, load_student_checkpoint, train_student
-
-    train = StudentTrainConfig(**{**config.get("train", {}), "seed": seed})
-    resume = (folder / "checkpoint.pt").exists()
-    if resume and not (folder / "demonstrations.pt").exists():
-        # a checkpoint kept without its 26 MB of demonstrations (committed to resume elsewhere): a
-        # sweep job's are the shipped teacher's, recorded again bit for bit from the schedule's seeds
-        from cabra_models.training.student import record_student_data, save_demonstrations
-
-        save_demonstrations(folder / "demonstrations.pt",
-                            record_student_data(load_teacher(), repeats=train.demo_repeats, noise=train.demo_noise,
-                                                seed=train.demo_seed))
-    train_student(folder, None if resume else load_teacher(), StudentConfig(**config.get("model", {})), train,
-                  resume=resume, progress=False)
-    from cabra_models.evaluate import evaluate_student
-    from cabra_models.training.student import load_demonstrations
-
-    ev = evaluate_student(load_student_checkpoint(folder / "checkpoint.pt"),
-                          load_demonstrations(folder / "demonstrations.pt")["heldout"])
-    return {"mean": ev["mean"], "worst": ev["worst"],
-            **{f"hand_l1_{t}": v["hand_l1"] for t, v in ev["tasks"].items()}}

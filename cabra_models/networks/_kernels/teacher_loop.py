@@ -67,8 +67,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from cabra_models._kernels.arm_physics import step_batch, step_batch_backward
-from cabra_models.arm import FEEDBACK_SIZE, FEEDBACK_SLICE, STATE_SIZE, NonFiniteExcitation
+from cabra_models.plant._physics import step_batch, step_batch_backward
+from cabra_models.plant.arm import (
+    FEEDBACK_SIZE,
+    FEEDBACK_SLICE,
+    STATE_SIZE,
+    NonFiniteExcitation,
+)
 
 __all__ = ["fused_closed_loop"]
 
@@ -215,7 +220,7 @@ def fused_closed_loop(drive: torch.Tensor, W_fb: torch.Tensor, W_rec: torch.Tens
 
     Differentiable with respect to ``drive``, ``W_fb`` (H, 14), ``W_rec`` (H, H), ``W_out`` (6, H)
     and ``b_out`` (6,); ``state0`` is the arm's reset state and the feedback is an output without a
-    gradient. All tensors share one float dtype. Non-finite excitations raise :class:`~cabra_models.arm.NonFiniteExcitation`.
+    gradient. All tensors share one float dtype. Non-finite excitations raise :class:`~cabra_models.plant.arm.NonFiniteExcitation`.
     """
     dtypes = {t.dtype for t in (drive, W_fb, W_rec, W_out, b_out, state0)}
     if len(dtypes) != 1 or dtypes.pop() not in (torch.float32, torch.float64):

@@ -7,7 +7,7 @@ each shipped card and compares.
 
 Example
 -------
->>> from cabra_models.shipped import STUDENT_DIR
+>>> from cabra_models.persistence.zoo import STUDENT_DIR
 >>> card = model_card(STUDENT_DIR)
 >>> card.splitlines()[0]
 '# Model card: student (`data/student`)'
@@ -21,14 +21,18 @@ import json
 import math
 from pathlib import Path
 
-from cabra_models.checkpoint import atomic_write_bytes
+from cabra_models.networks.student import StudentConfig
+from cabra_models.persistence.checkpoint import atomic_write_bytes
+from cabra_models.training.recipes import DEPARTURES, recipe, recipe_names
+from cabra_models.training.student import StudentTrainConfig
+from cabra_models.training.teacher import TeacherTrainConfig
 
 __all__ = ["model_card", "recipe_of", "training_command", "write_model_card"]
 
 _WHAT = {
-    "teacher": ("Lazzari et al.'s rule-conditioned leaky softplus RNN (`cabra_models.teacher.Teacher`), "
+    "teacher": ("Lazzari et al.'s rule-conditioned leaky softplus RNN (`cabra_models.networks.teacher.Teacher`), "
                 "trained in closed loop through the two-link, six-muscle arm on the ten-task suite."),
-    "student": ("The CABRA student (`cabra_models.student.Student`): a CompILE-style encoder, a bank of "
+    "student": ("The CABRA student (`cabra_models.networks.student.Student`): a CompILE-style encoder, a bank of "
                 "residual adapters selected by discrete codes, and a closed-loop decoder around one shared "
                 "LSTM, trained on the teacher's compound demonstrations."),
 }
@@ -47,9 +51,6 @@ def _flag(name: str, value, prefix: str = "") -> str:
 def training_command(kind: str, train: dict, model: dict | None = None) -> str:
     """The ``python -m cabra_models train-<kind>`` command line for a schedule (and model config),
     with a flag for every field that differs from its default."""
-    from cabra_models.student import StudentConfig
-    from cabra_models.training.student import StudentTrainConfig
-    from cabra_models.training.teacher import TeacherTrainConfig
 
     train_cls = {"teacher": TeacherTrainConfig, "student": StudentTrainConfig}[kind]
     train = _schedule(kind, train)
@@ -62,8 +63,6 @@ def training_command(kind: str, train: dict, model: dict | None = None) -> str:
 
 
 def _schedule(kind: str, train: dict) -> dict:
-    from cabra_models.training.student import StudentTrainConfig
-    from cabra_models.training.teacher import TeacherTrainConfig
 
     cls = {"teacher": TeacherTrainConfig, "student": StudentTrainConfig}[kind]
     return dataclasses.asdict(cls.from_stored(train))
@@ -112,27 +111,24 @@ def lr_phases(train_rows: list[dict]) -> str:
 
 
 def recipe_of(model: dict) -> str | None:
-    """The name of the recipe in :mod:`cabra_models.recipes` whose model config is ``model``, or None.
+    """The name of the recipe in :mod:`cabra_models.training.recipes` whose model config is ``model``, or None.
 
-    >>> from cabra_models.recipes import recipe
+    >>> from cabra_models.training.recipes import recipe
     >>> recipe_of(recipe("no-diayn")["model"])
     'no-diayn'
     """
-    from cabra_models.recipes import recipe, recipe_names
 
     return next((name for name in recipe_names() if recipe(name)["model"] == model), None)
 
 
 def _recipe_section(model: dict) -> list[str]:
     """The student's recipe by name, its one-command schedule, and where it departs from the paper."""
-    from cabra_models.recipes import DEPARTURES, recipe
-    from cabra_models.student import StudentConfig
 
     name = recipe_of(model)
     if name is None:
-        return ["This model's config is none of the recipes of `cabra_models.recipes`.", ""]
+        return ["This model's config is none of the recipes of `cabra_models.training.recipes`.", ""]
     r = recipe(name)
-    lines = [f"Recipe `{name}` of `cabra_models.recipes`; its whole schedule as one command (add `--seed N`):", "",
+    lines = [f"Recipe `{name}` of `cabra_models.training.recipes`; its whole schedule as one command (add `--seed N`):", "",
              "```bash", training_command("student", r["train"], r["model"]), "```", ""]
     paper = dataclasses.asdict(StudentConfig(normalize_inputs=False))
     changed = [k for k, v in model.items() if v != paper[k]]
@@ -141,7 +137,7 @@ def _recipe_section(model: dict) -> list[str]:
                   "but for `normalize_inputs`), and why:", "", "| field | ours | the paper's | why |", "|---|---|---|---|"]
         for k in changed:
             why = DEPARTURES[k][2] if k in DEPARTURES and DEPARTURES[k][0] == model[k] else \
-                f"the `{name}` recipe's change (`cabra_models.recipes.ABLATIONS`)"
+                f"the `{name}` recipe's change (`cabra_models.training.recipes.ABLATIONS`)"
             lines.append(f"| `{k}` | {model[k]} | {paper[k]} | {why} |")
         if name == "headline":
             ours, theirs, why = DEPARTURES["schedule"]
@@ -186,7 +182,7 @@ def model_card(folder: str | Path) -> str:
     loader = (f"load_ablation({folder.name!r})" if folder.parent.name == "ablations"
               else f"load_student_seed({int(train['seed'])})" if name.startswith("data/student/seeds/")
               else f"load_{kind}({'' if name == f'data/{kind}' else repr(name)})")
-    lines += [f"Architecture: {size}. Loaded with `cabra_models.shipped.{loader}`, which verifies the "
+    lines += [f"Architecture: {size}. Loaded with `cabra_models.persistence.zoo.{loader}`, which verifies the "
               "checksums below.", ""]
     lines += ["## Intended use", "", _USE, ""]
     lines += ["## Recipe", "", f"Trained for {info.get('iteration', '?')} iterations. The schedule stored with the "
@@ -205,7 +201,7 @@ def model_card(folder: str | Path) -> str:
     lines += ["Model config: " + ", ".join(f"`{k}={v}`" for k, v in model.items()) + ".", ""]
     lines += ["## Data", ""]
     if kind == "teacher":
-        lines += ["Trials drawn afresh each iteration from the ten tasks of `cabra_models.tasks` (16 training "
+        lines += ["Trials drawn afresh each iteration from the ten tasks of `cabra_models.plant.tasks` (16 training "
                   "directions, random speed and delay, the network's training noise), seeded by iteration.", ""]
     else:
         lines += [f"Demonstrations recorded once from the shipped teacher: the five compound tasks, the 16 training "

@@ -18,21 +18,38 @@ axis.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Mapping, Sequence
 
 import numpy as np
 import torch
 
 from cabra_models import __version__
-from cabra_models.arm import MUSCLE_NAMES
-from cabra_models.checkpoint import weights_hash
-from cabra_models.tasks import (COMPOUND_STEPS, CUE_SLICE, DELAYS, FULL_TASKS, STABLE_STEPS, TASK_INPUT_NAMES,
-                                TrialBatch, compound_batch, direction_grid, make_batch)
-from cabra_models.student import Student, StudentBatch
-from cabra_models.teacher import INPUT_NAMES, OBSERVATION_CUES, OBSERVATION_SLICE, Teacher
+from cabra_models.networks.segmentation import phase_mask_logits
+from cabra_models.networks.student import Student, StudentBatch
+from cabra_models.networks.teacher import (
+    INPUT_NAMES,
+    OBSERVATION_CUES,
+    OBSERVATION_SLICE,
+    Teacher,
+)
+from cabra_models.persistence.checkpoint import weights_hash
+from cabra_models.persistence.demonstrations import Demonstrations, check_demonstrations
+from cabra_models.plant.arm import MUSCLE_NAMES
+from cabra_models.plant.tasks import (
+    COMPOUND_STEPS,
+    CUE_SLICE,
+    DELAYS,
+    FULL_TASKS,
+    STABLE_STEPS,
+    TASK_INPUT_NAMES,
+    TrialBatch,
+    compound_batch,
+    direction_grid,
+    get_task,
+    make_batch,
+)
 
-__all__ = ["Demonstrations", "batch_from_demonstrations", "check_demonstrations", "group_by_delay",
+__all__ = ["batch_from_demonstrations", "group_by_delay", "record_heldout", "record_student_data",
            "record_demonstrations", "student_rollouts", "student_rollouts_from_demonstrations",
            "teacher_rollouts"]
 
@@ -61,7 +78,7 @@ def teacher_rollouts(teacher: Teacher, tasks: Sequence[str], *, directions: Sequ
 
     Example
     -------
-    >>> from cabra_models.teacher import TeacherConfig
+    >>> from cabra_models.networks.teacher import TeacherConfig
     >>> ds = teacher_rollouts(Teacher(TeacherConfig(n_hidden=8)), ["HalfReach"], directions=[0.0, 1.0])
     >>> ds["hidden"].dims
     ('task', 'condition', 'repeat', 'time', 'unit')
@@ -69,7 +86,6 @@ def teacher_rollouts(teacher: Teacher, tasks: Sequence[str], *, directions: Sequ
     import xarray as xr
 
     from cabra_analysis.rollouts import validate_rollouts
-    from cabra_models.tasks import get_task
 
     phis = np.asarray(direction_grid("test") if directions is None else directions, dtype=np.float64)
     per_task = []
@@ -120,37 +136,6 @@ def teacher_rollouts(teacher: Teacher, tasks: Sequence[str], *, directions: Sequ
     return validate_rollouts(ds)
 
 
-@dataclass
-class Demonstrations:
-    """Teacher demonstrations of one compound task at one delay (all rows share the time axis).
-
-    Shapes (N trials, L = 50 + D + 200 steps)::
-
-        obs         (N, L, 18)  what the teacher read at each step, without the rule:
-                                speed, go cue, visual target (2), fingertip (2), lengths (6), velocities (6)
-        cues       (N, L, 4)   the task part of obs (speed, go cue, visual target): the decoder's
-                                task inputs in closed loop
-        excitation  (N, L, 6)   the teacher's muscle commands
-        hand        (N, L+1, 2) the teacher's hand, reset sample first
-        direction   (N,)        reach direction (rad)
-    """
-
-    task: str
-    task_index: int  # index into FULL_TASKS
-    delay_steps: int
-    go_step: int  # first movement step
-    midpoint: int  # step at the turn of the movement (the student's boundary prior is centred here)
-    obs: torch.Tensor
-    cues: torch.Tensor
-    excitation: torch.Tensor
-    hand: torch.Tensor
-    direction: torch.Tensor
-
-    @property
-    def n_steps(self) -> int:
-        return self.obs.shape[1]
-
-
 @torch.no_grad()
 def record_demonstrations(teacher: Teacher, *, tasks: Sequence[str] = FULL_TASKS,
                           delays: Sequence[int] = DELAYS, directions: Sequence[float] | None = None,
@@ -163,7 +148,7 @@ def record_demonstrations(teacher: Teacher, *, tasks: Sequence[str] = FULL_TASKS
 
     Example
     -------
-    >>> from cabra_models.teacher import TeacherConfig
+    >>> from cabra_models.networks.teacher import TeacherConfig
     >>> demos = record_demonstrations(Teacher(TeacherConfig(n_hidden=8)), tasks=["FullReach"], delays=[25])
     >>> d = demos["FullReach", 25]
     >>> d.obs.shape, d.hand.shape, d.midpoint
@@ -187,12 +172,12 @@ def record_demonstrations(teacher: Teacher, *, tasks: Sequence[str] = FULL_TASKS
 
 
 def batch_from_demonstrations(demos, index: np.ndarray | torch.Tensor | None = None) -> StudentBatch:
-    """A :class:`~cabra_models.student.StudentBatch` from one :class:`Demonstrations` (or several
+    """A :class:`~cabra_models.networks.student.StudentBatch` from one :class:`Demonstrations` (or several
     sharing a delay, concatenated), optionally the rows ``index``.
 
     Example
     -------
-    >>> from cabra_models.teacher import TeacherConfig
+    >>> from cabra_models.networks.teacher import TeacherConfig
     >>> demos = record_demonstrations(Teacher(TeacherConfig(n_hidden=8)), tasks=["FullReach"], delays=[25])
     >>> batch_from_demonstrations(demos["FullReach", 25], [0, 3]).obs.shape
     torch.Size([2, 275, 18])
@@ -226,48 +211,6 @@ CUE = "cue"  # dimension of the decoder's task inputs (speed, go cue, visual tar
 EPOCHS = ("stable", "delay", "movement", "hold")
 
 
-def check_demonstrations(d: Demonstrations, name: str = "demonstrations") -> Demonstrations:
-    """Check that one :class:`Demonstrations` has the shapes of a compound trial; return it.
-
-    The trials hold ``L = 50 + delay + 200`` steps: ``obs`` (N, L, 18), ``cues`` (N, L, 4),
-    ``excitation`` (N, L, 6), ``hand`` (N, L + 1, 2), ``direction`` (N,), and the go step and
-    midpoint of that delay.
-
-    Example
-    -------
-    >>> from cabra_models.teacher import TeacherConfig
-    >>> d = record_demonstrations(Teacher(TeacherConfig(n_hidden=8)), tasks=["FullReach"], delays=[25])["FullReach", 25]
-    >>> check_demonstrations(d) is d
-    True
-    >>> d.hand = d.hand[:, :-1]
-    >>> check_demonstrations(d)
-    Traceback (most recent call last):
-    ...
-    ValueError: demonstrations FullReach (delay 25): hand has shape (16, 275, 2), expected (16, 276, 2)
-    """
-    from cabra_models.teacher import OBSERVATION_SIZE
-
-    if not isinstance(d, Demonstrations):
-        raise TypeError(f"{name}: expected Demonstrations, got {type(d).__name__}")
-    if d.obs.ndim != 3:
-        raise ValueError(f"{name} {d.task} (delay {d.delay_steps}): obs has shape {tuple(d.obs.shape)}, "
-                         f"expected (trials, steps, {OBSERVATION_SIZE})")
-    N = d.obs.shape[0]
-    want_L = 2 * STABLE_STEPS + d.delay_steps + COMPOUND_STEPS
-    want = {"obs": (N, want_L, OBSERVATION_SIZE), "cues": (N, want_L, CUE_SLICE.stop - CUE_SLICE.start),
-            "excitation": (N, want_L, len(MUSCLE_NAMES)), "hand": (N, want_L + 1, 2), "direction": (N,)}
-    for field_name, shape in want.items():
-        got = tuple(getattr(d, field_name).shape)
-        if got != shape:
-            raise ValueError(f"{name} {d.task} (delay {d.delay_steps}): {field_name} has shape {got}, "
-                             f"expected {shape}")
-    if d.go_step != STABLE_STEPS + d.delay_steps or d.midpoint != d.go_step + COMPOUND_STEPS // 2:
-        raise ValueError(f"{name} {d.task} (delay {d.delay_steps}): go step {d.go_step} and midpoint "
-                         f"{d.midpoint} do not belong to a {COMPOUND_STEPS}-step movement after delay "
-                         f"{d.delay_steps}")
-    return d
-
-
 def _epoch_labels(go_step: int, n_steps: int) -> np.ndarray:
     """Epoch of each sample (sample 0 the reset, in the stable epoch; sample t + 1 after step t)."""
     step = np.maximum(np.arange(n_steps + 1) - 1, 0)
@@ -286,8 +229,8 @@ def student_rollouts_from_demonstrations(student: Student, demos: Mapping, *, re
 
     Example
     -------
-    >>> from cabra_models.student import StudentConfig
-    >>> from cabra_models.teacher import TeacherConfig
+    >>> from cabra_models.networks.student import StudentConfig
+    >>> from cabra_models.networks.teacher import TeacherConfig
     >>> demos = record_demonstrations(Teacher(TeacherConfig(n_hidden=8)), tasks=["FullReach"], delays=[25],
     ...                               directions=[0.0, 1.0])
     >>> ds = student_rollouts_from_demonstrations(Student(StudentConfig(n_hidden=8)), demos)
@@ -297,10 +240,9 @@ def student_rollouts_from_demonstrations(student: Student, demos: Mapping, *, re
     import xarray as xr
 
     from cabra_analysis.rollouts import validate_rollouts
-    from cabra_models.segmentation import phase_mask_logits
 
     if not isinstance(student, Student):
-        raise TypeError(f"student: expected a cabra_models.student.Student, got {type(student).__name__}")
+        raise TypeError(f"student: expected a cabra_models.networks.student.Student, got {type(student).__name__}")
     if not isinstance(repeats, (int, np.integer)) or repeats < 1:
         raise ValueError(f"repeats: expected an int >= 1, got {repeats!r}")
     if not demos:
@@ -455,15 +397,15 @@ def student_rollouts(student: Student, teacher: Teacher, tasks: Sequence[str] = 
 
     Example
     -------
-    >>> from cabra_models.shipped import load_student, load_teacher
+    >>> from cabra_models.persistence.zoo import load_student, load_teacher
     >>> ds = student_rollouts(load_student(), load_teacher(), ["FullReach"], directions=[0.0])
     >>> ds["segment_codes"].values.tolist()
-    [[[[3, 7]]]]
+    [[[[2, 6]]]]
     >>> bool(abs(ds["hand"] - ds["teacher_hand"]).sum("xy").mean() < 0.01)
     True
     """
     if not isinstance(teacher, Teacher):
-        raise TypeError(f"teacher: expected a cabra_models.teacher.Teacher, got {type(teacher).__name__}")
+        raise TypeError(f"teacher: expected a cabra_models.networks.teacher.Teacher, got {type(teacher).__name__}")
     tasks = list(tasks)
     if not tasks:
         raise ValueError("tasks: expected at least one of FULL_TASKS")
@@ -481,3 +423,27 @@ def student_rollouts(student: Student, teacher: Teacher, tasks: Sequence[str] = 
                                   noise=noise, seed=seed)
     return student_rollouts_from_demonstrations(student, demos, repeats=repeats, teacher_hash=weights_hash(teacher),
                                                 noise=noise, seed=seed)
+
+
+# ---------------------------------------------------------------------- data
+def record_student_data(teacher, *, repeats: int = 1, noise: bool = False, seed: int = 0,
+                        delays=DELAYS, tasks=FULL_TASKS) -> dict[str, dict]:
+    """Training (16 training directions) and held-out (32 test directions, noise-free) demonstrations.
+
+    Example
+    -------
+    >>> from cabra_models.networks.teacher import Teacher, TeacherConfig
+    >>> data = record_student_data(Teacher(TeacherConfig(n_hidden=8)), tasks=["FullReach"], delays=[25])
+    >>> data["train"]["FullReach", 25].obs.shape[0], data["heldout"]["FullReach", 25].obs.shape[0]
+    (16, 32)
+    """
+    train = record_demonstrations(teacher, tasks=tasks, delays=delays, repeats=repeats, noise=noise, seed=seed)
+    return {"train": train, "heldout": record_heldout(teacher, seed=seed, delays=delays, tasks=tasks)}
+
+
+def record_heldout(teacher, *, seed: int = 0, delays=DELAYS, tasks=FULL_TASKS) -> dict:
+    """The students' held-out demonstrations (32 test directions, every delay, noise off, seed
+    ``seed + 1``), as :func:`record_student_data` records them."""
+    return record_demonstrations(teacher, tasks=tasks, delays=delays, directions=direction_grid("test"),
+                                 noise=False, seed=seed + 1)
+

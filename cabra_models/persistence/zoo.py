@@ -1,51 +1,46 @@
-"""The models shipped in ``data/``: export from a training checkpoint, load with checksums verified.
+"""The model zoo: the models shipped in ``data/`` and those in training checkpoints, loaded with
+their checksums verified. Load-only: :mod:`cabra_models.release.ship` writes the shipped folders.
 
-This module is the one place that knows where ``data/`` is (:data:`DATA_DIR`).
+This module is the one place that knows where ``data/`` is (:data:`DATA_DIR`): the repository's
+``data/`` folder, or the folder the environment variable ``CABRA_DATA`` names (for an installed
+package, or a copy of the models elsewhere).
 
-``data/teacher/`` holds ``weights.safetensors``, ``config.json`` (the model config, the training
-schedule, the iteration and the held-out evaluation it shipped with), ``history.json`` (held-out
-hand L1 per task over iterations, training loss) and ``manifest.json`` (SHA-256 of each file).
+A shipped model folder holds ``weights.safetensors``, ``config.json`` (the model config, the
+training schedule, the iteration and the held-out evaluation it shipped with), ``history.json``
+(held-out hand L1 per task over iterations, training loss), ``manifest.json`` (SHA-256 of each
+file) and its model card ``README.md``.
 """
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
-from cabra_models.checkpoint import load_checkpoint, load_shipped, load_weights, ship_model
-from cabra_models.model_card import write_model_card
+import torch
+from safetensors.torch import load_file
+
+from cabra_models.networks.student import Student, StudentConfig
+from cabra_models.networks.teacher import Teacher, TeacherConfig
+from cabra_models.persistence.checkpoint import (
+    CheckpointError,
+    load_checkpoint,
+    load_shipped,
+    load_weights,
+    sha256,
+)
 from cabra_models.runtime import rng_preserved
-from cabra_models.teacher import Teacher, TeacherConfig
 
 __all__ = ["ABLATIONS_DIR", "DATA_DIR", "STUDENT_DIR", "TEACHER_DIR", "ablation_names", "load_ablation",
-           "load_student", "load_student_seed", "load_student_snapshot", "load_teacher", "student_seeds",
-           "ship_student", "ship_teacher", "shipped_info", "student_snapshots"]
+           "load_student", "load_student_checkpoint", "load_student_seed", "load_student_snapshot", "load_teacher",
+           "load_teacher_checkpoint", "shipped_info", "student_seeds", "student_snapshots"]
 
-DATA_DIR = Path(__file__).resolve().parent.parent / "data"
+#: the shipped models' folder: ``$CABRA_DATA`` if set, else the repository's ``data/``
+DATA_DIR = Path(os.environ["CABRA_DATA"]).resolve() if os.environ.get("CABRA_DATA") else \
+    Path(__file__).resolve().parents[2] / "data"
 TEACHER_DIR = DATA_DIR / "teacher"
 STUDENT_DIR = DATA_DIR / "student"
 ABLATIONS_DIR = DATA_DIR / "ablations"  # one student per folder, loaded by name (load_ablation)
 SEEDS = "seeds"  # a shipped student's recipe at other training seeds: <student>/seeds/seed<N>/ (student_seeds)
-#: float16 weights ship only if they move no task's held-out hand L1 by more than this (m)
-FLOAT16_TOLERANCE = 1e-4
-
-
-def ship_teacher(checkpoint: str | Path, dest: str | Path = TEACHER_DIR) -> Path:
-    """Export a teacher training checkpoint (e.g. ``runs/teacher/best.pt``) to ``dest``.
-
-    The held-out evaluation is recomputed here, so the shipped numbers are those of the shipped
-    weights (a test reloads them and checks).
-    """
-    from cabra_models.evaluate import evaluate_teacher
-    from cabra_models.training.teacher import load_teacher_checkpoint
-
-    payload = load_checkpoint(checkpoint, kind="teacher")
-    teacher = load_teacher_checkpoint(checkpoint)
-    evaluation = evaluate_teacher(teacher)
-    folder = ship_model(dest, kind="teacher", config=teacher.config, model=teacher, history=payload["history"],
-                        info={"iteration": payload["iteration"], "train_config": payload["train_config"],
-                              "evaluation": evaluation})
-    write_model_card(folder)
-    return folder
 
 
 def shipped_info(folder: str | Path) -> dict:
@@ -74,69 +69,6 @@ def load_teacher(folder: str | Path = TEACHER_DIR) -> Teacher:
     return load_weights(teacher, weights, folder)
 
 
-def ship_student(checkpoint: str | Path, dest: str | Path = STUDENT_DIR, *, snapshots: bool = True,
-                 half: bool = False) -> Path:
-    """Export a student training checkpoint (e.g. ``runs/student/best.pt``) to ``dest``.
-
-    The held-out evaluation (per-task hand L1, natural code pairs) is recomputed on the run's stored
-    held-out demonstrations, so the shipped numbers are those of the shipped weights. With
-    ``snapshots`` the run's weight snapshots are copied to ``dest/snapshots`` in float16 (half the
-    size; the Figure 4 quantities were computed from the float32 weights during training and are in
-    the history) and listed (with checksums) in ``snapshots.json``.
-
-    With ``half`` the weights ship in float16 if that moves no task's held-out hand L1 by more than
-    :data:`FLOAT16_TOLERANCE` (else in float32); both evaluations and the largest shift go into
-    ``config.json`` (``float16``), and the shipped ``evaluation`` is that of the shipped weights.
-    """
-    import torch
-    from safetensors.torch import load_file, save_file
-
-    from cabra_models.checkpoint import atomic_write_bytes, sha256
-    from cabra_models.evaluate import evaluate_student
-    from cabra_models.training.student import load_demonstrations, load_student_checkpoint
-
-    checkpoint = Path(checkpoint)
-    payload = load_checkpoint(checkpoint, kind="student")
-    student = load_student_checkpoint(checkpoint)
-    heldout = load_demonstrations(checkpoint.parent / "demonstrations.pt")["heldout"]
-    def evaluation(model) -> dict:
-        ev = evaluate_student(model, heldout)
-        ev["tasks"] = {k: {**v, "code_pair": list(v["code_pair"])} for k, v in ev["tasks"].items()}
-        return ev
-
-    ev = evaluation(student)
-    info = {"iteration": payload["iteration"], "train_config": payload["train_config"]}
-    dtype = None
-    if half:
-        rounded = load_student_checkpoint(checkpoint)
-        with torch.no_grad():
-            for p in rounded.state_dict().values():
-                if p.is_floating_point():
-                    p.copy_(p.to(torch.float16).to(p.dtype))
-        ev16 = evaluation(rounded)
-        shift = max(abs(ev16["tasks"][t]["hand_l1"] - ev["tasks"][t]["hand_l1"]) for t in ev["tasks"])
-        use16 = shift <= FLOAT16_TOLERANCE
-        info["float16"] = {"shipped": use16, "largest_shift_m": shift, "tolerance_m": FLOAT16_TOLERANCE,
-                           "evaluation_float32": ev}
-        if use16:
-            ev, dtype = ev16, torch.float16
-    folder = ship_model(dest, kind="student", config=student.config, model=student, history=payload["history"],
-                        info={**info, "evaluation": ev}, dtype=dtype)
-    snap_dir = checkpoint.parent / "snapshots"
-    if snapshots and snap_dir.is_dir():
-        out = Path(dest) / "snapshots"
-        out.mkdir(exist_ok=True)
-        listing = {}
-        for f in sorted(snap_dir.glob("iter_*.safetensors")):
-            tensors = load_file(str(f))
-            save_file({k: v.to(torch.float16) if v.is_floating_point() else v for k, v in tensors.items()},
-                      str(out / f.name), metadata={"dtype": "float16, from the float32 training snapshot"})
-            listing[f.name] = sha256(out / f.name)
-        atomic_write_bytes(Path(dest) / "snapshots.json", json.dumps(listing, indent=2).encode())
-    write_model_card(folder)
-    return folder
-
-
 def load_student(folder: str | Path = STUDENT_DIR):
     """The shipped student, rebuilt from its stored config; checksums are verified first.
 
@@ -148,8 +80,6 @@ def load_student(folder: str | Path = STUDENT_DIR):
     >>> student.config.diayn, round(shipped_info(STUDENT_DIR)["evaluation"]["mean"], 4)
     (1.0, 0.0056)
     """
-    from cabra_models.student import Student, StudentConfig
-
     info, weights, _ = load_shipped(folder, kind="student")
     with rng_preserved():  # the initialisation is overwritten: it must not move the caller's generator
         student = Student(StudentConfig(**info["config"]))
@@ -173,12 +103,6 @@ def load_student_snapshot(iteration: int, folder: str | Path = STUDENT_DIR):
     [1000]
     >>> early = load_student_snapshot(1000, ABLATIONS_DIR / "no-diayn")
     """
-    import torch
-    from safetensors.torch import load_file
-
-    from cabra_models.checkpoint import CheckpointError, sha256
-    from cabra_models.student import Student, StudentConfig
-
     folder = Path(folder)
     snaps = student_snapshots(folder)
     if iteration not in snaps:
@@ -262,3 +186,27 @@ def load_student_seed(seed: int, folder: str | Path = STUDENT_DIR):
     if seed not in seeds:
         raise KeyError(f"no student of training seed {seed} is shipped; shipped seeds: {sorted(seeds)}")
     return load_student(seeds[seed])
+
+
+def load_teacher_checkpoint(path: str | Path) -> Teacher:
+    """Rebuild a teacher from a training checkpoint (``checkpoint.pt`` or ``best.pt``)."""
+    payload = load_checkpoint(path, kind="teacher")
+    with rng_preserved():  # the initialisation is overwritten: it must not move the caller's generator
+        teacher = Teacher(TeacherConfig(**payload["config"]))
+    return load_weights(teacher, payload["model"], path)
+
+
+def load_student_checkpoint(path: str | Path) -> Student:
+    """Rebuild a student from a training checkpoint (``checkpoint.pt`` or ``best.pt``), in eval mode.
+
+    Example
+    -------
+    >>> student = load_student_checkpoint("runs/student/best.pt")     # doctest: +SKIP
+    """
+    payload = load_checkpoint(path, kind="student")
+    with rng_preserved():  # the initialisation is overwritten: it must not move the caller's generator
+        student = Student(StudentConfig(**payload["config"]))
+    student = load_weights(student, payload["model"], path)
+    student.eval()
+    return student
+

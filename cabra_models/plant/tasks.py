@@ -36,7 +36,7 @@ from typing import Callable, Iterator, Sequence
 import numpy as np
 import torch
 
-from cabra_models.arm import START_POSTURE, fingertip
+from cabra_models.plant.arm import START_POSTURE, fingertip
 
 __all__ = [
     "COMPOUND_STEPS", "CUE_SLICE", "DELAYS", "FULL_TASKS", "GO_COLUMN", "HOLD_STEPS", "N_CUES", "N_RULES",

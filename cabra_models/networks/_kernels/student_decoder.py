@@ -1,12 +1,12 @@
 """The student's closed-loop decoder as one autograd node with a hand-written BPTT.
 
-Through autograd, one decoder step of :meth:`cabra_models.student.Student.decode` records some 40
+Through autograd, one decoder step of :meth:`cabra_models.networks.student.Student.decode` records some 40
 graph nodes (LSTM gates, two selected adapters, readout, arm) and the backward replays them one by
 one; at batch 32 the dispatch costs more than the arithmetic. Here the whole rollout is one
-:class:`torch.autograd.Function`, as :mod:`cabra_models._kernels.teacher_loop` does for the teacher: the
+:class:`torch.autograd.Function`, as :mod:`cabra_models.networks._kernels.teacher_loop` does for the teacher: the
 forward loop runs vectorised torch kernels without a graph and the arm's compiled numba kernels,
 the reverse loop through time is written out, and every weight gradient is a few large matmuls
-over all steps at once. :meth:`~cabra_models.student.Student.decode_reference` (plain autograd,
+over all steps at once. :meth:`~cabra_models.networks.student.Student.decode_reference` (plain autograd,
 every adapter at every step) is the reference it is tested against (``tests/test_student.py``).
 
 Per step t (time-major inside, batch-major outside), with the codes ``k_s`` of each slot s fixed
@@ -36,7 +36,7 @@ below the minibatch noise of the gradient. The reverse loop through time, which 
 hundreds of steps, and all of float64 stay exact.
 
 Inside the loops, the adapters' products (a few rows each), the readout's and every tanh run in
-numpy (:mod:`cabra_models._kernels.numpy_ops`), which on this project's CPUs does them faster
+numpy (:mod:`cabra_models.networks._kernels.numpy_ops`), which on this project's CPUs does them faster
 than torch; float32 rounding only.
 """
 from __future__ import annotations
@@ -48,9 +48,14 @@ from typing import Iterator
 import numpy as np
 import torch
 
-from cabra_models._kernels.arm_physics import step_batch, step_batch_backward
-from cabra_models._kernels.numpy_ops import mm_into, one_blas_thread, tanh_, tanh_into
-from cabra_models.arm import FEEDBACK_SLICE, STATE_SIZE, NonFiniteExcitation
+from cabra_models.networks._kernels.numpy_ops import (
+    mm_into,
+    one_blas_thread,
+    tanh_,
+    tanh_into,
+)
+from cabra_models.plant._physics import step_batch, step_batch_backward
+from cabra_models.plant.arm import FEEDBACK_SLICE, STATE_SIZE, NonFiniteExcitation
 
 __all__ = ["bf16_matmul_supported", "decoder_options", "fused_decoder"]
 

@@ -20,7 +20,7 @@ Loss (their ``l1_dist`` and regularisers, weights in :class:`TeacherConfig`)::
 
 Example
 -------
->>> from cabra_models.tasks import make_batch
+>>> from cabra_models.plant.tasks import make_batch
 >>> teacher = Teacher(TeacherConfig(n_hidden=16))
 >>> batch = make_batch("HalfReach", 2, movement_steps=50, delay_steps=25)
 >>> out = teacher.rollout(batch, noise=False)
@@ -35,9 +35,15 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from cabra_models._kernels.teacher_loop import fused_closed_loop
-from cabra_models.arm import FEEDBACK_NAMES, STATE_LAYOUT, Arm
-from cabra_models.tasks import N_CUES, N_RULES, N_TASK_INPUTS, TASK_INPUT_NAMES, TrialBatch
+from cabra_models.networks._kernels.teacher_loop import fused_closed_loop
+from cabra_models.plant.arm import FEEDBACK_NAMES, STATE_LAYOUT, Arm
+from cabra_models.plant.tasks import (
+    N_CUES,
+    N_RULES,
+    N_TASK_INPUTS,
+    TASK_INPUT_NAMES,
+    TrialBatch,
+)
 
 __all__ = ["INPUT_NAMES", "N_INPUTS", "OBSERVATION_CUES", "OBSERVATION_FEEDBACK", "OBSERVATION_NAMES",
            "OBSERVATION_SIZE", "OBSERVATION_SLICE", "Teacher", "TeacherConfig", "TeacherRollout", "hand_l1"]
@@ -112,7 +118,7 @@ class Teacher(nn.Module):
         Parameters
         ----------
         batch : TrialBatch
-            From :mod:`cabra_models.tasks`; its ``inputs_as_read`` are the task inputs.
+            From :mod:`cabra_models.plant.tasks`; its ``inputs_as_read`` are the task inputs.
         noise : bool
             State and input noise (training); off for evaluation, as in Lazzari et al.
         generator : torch.Generator, optional
@@ -120,7 +126,7 @@ class Teacher(nn.Module):
         task_inputs : tensor (B, L, 14), optional
             Replaces the batch's task inputs (transfer optimisation feeds soft rule inputs here).
         fused : bool
-            The compiled closed loop of :mod:`cabra_models._kernels.teacher_loop` (default), or the plain-torch
+            The compiled closed loop of :mod:`cabra_models.networks._kernels.teacher_loop` (default), or the plain-torch
             step-by-step reference it is tested against.
         """
         cfg, arm = self.config, self.arm

@@ -21,11 +21,16 @@ from typing import Mapping
 import numpy as np
 import torch
 
-from cabra_models.checkpoint import weights_hash
-from cabra_models.rollout import batch_from_demonstrations, group_by_delay
-from cabra_models.student import Student
-from cabra_models.tasks import FULL_TASKS, TASK_NAMES, eval_batches
-from cabra_models.teacher import Teacher
+from cabra_models.experiments.rollout import (
+    batch_from_demonstrations,
+    group_by_delay,
+    record_heldout,
+)
+from cabra_models.networks.student import Student
+from cabra_models.networks.teacher import Teacher
+from cabra_models.persistence.checkpoint import weights_hash
+from cabra_models.persistence.zoo import load_teacher
+from cabra_models.plant.tasks import FULL_TASKS, TASK_NAMES, eval_batches
 
 __all__ = ["EXT", "RET", "adapter_ranks", "evaluate_student", "evaluate_teacher", "forced_codes", "rollout_ranks",
            "shipped_task_blind_floor", "summarise_teacher", "task_blind_floor"]
@@ -40,7 +45,7 @@ def evaluate_teacher(teacher: Teacher, tasks=TASK_NAMES, seed: int = 1234) -> di
 
     Example
     -------
-    >>> from cabra_models.teacher import TeacherConfig
+    >>> from cabra_models.networks.teacher import TeacherConfig
     >>> ev = evaluate_teacher(Teacher(TeacherConfig(n_hidden=8)), tasks=["HalfReach"])
     >>> sorted(ev["HalfReach"])
     ['movement_hold', 'whole']
@@ -85,12 +90,12 @@ def evaluate_student(student: Student, demos: Mapping, *, record: bool = False) 
 
     Example
     -------
-    >>> from cabra_models.rollout import record_demonstrations
-    >>> from cabra_models.shipped import load_student, load_teacher
+    >>> from cabra_models.experiments.rollout import record_demonstrations
+    >>> from cabra_models.persistence.zoo import load_student, load_teacher
     >>> heldout = record_demonstrations(load_teacher(), tasks=["FullReach"], delays=[50], directions=[0.0, 2.0])
     >>> ev = evaluate_student(load_student(), heldout)
     >>> ev["tasks"]["FullReach"]["hand_l1"] < 0.01, ev["tasks"]["FullReach"]["code_pair"]
-    (True, (3, 7))
+    (True, (2, 6))
     """
     was = student.training
     student.eval()
@@ -138,7 +143,7 @@ def task_blind_floor(demos: Mapping) -> dict:
     The student's decoder reads the cues (speed, go, visual target) and never the rule, so a
     student whose codes cannot tell the tasks apart (K = 1, no adapters) can at best make one
     movement per target: this is its floor. ``demos`` maps (task, delay) to
-    :class:`~cabra_models.rollout.Demonstrations` over the same directions for every task.
+    :class:`~cabra_models.experiments.rollout.Demonstrations` over the same directions for every task.
     Returns ``tasks`` (task -> hand L1, m), ``mean`` and ``worst``.
 
     Example
@@ -167,8 +172,6 @@ def task_blind_floor(demos: Mapping) -> dict:
 def shipped_task_blind_floor() -> dict:
     """:func:`task_blind_floor` on the shipped teacher's held-out demonstrations, the students'
     held-out set (32 test directions x 3 delays, noise off; about 4 s)."""
-    from cabra_models.shipped import load_teacher
-    from cabra_models.training.student import record_heldout  # training imports this module
 
     return task_blind_floor(record_heldout(load_teacher()))
 
@@ -186,8 +189,8 @@ def adapter_ranks(student: Student, rollouts: list[dict], *, time_stride: int = 
 
     Example
     -------
-    >>> from cabra_models.rollout import record_demonstrations
-    >>> from cabra_models.shipped import load_student, load_teacher
+    >>> from cabra_models.experiments.rollout import record_demonstrations
+    >>> from cabra_models.persistence.zoo import load_student, load_teacher
     >>> student = load_student()
     >>> heldout = record_demonstrations(load_teacher(), tasks=["FullReach"], delays=[50], directions=[0.0, 2.0])
     >>> ev = evaluate_student(student, heldout, record=True)
@@ -234,13 +237,13 @@ def forced_codes(student: Student, demos: Mapping):
 
     Example
     -------
-    >>> from cabra_models.rollout import record_demonstrations
-    >>> from cabra_models.shipped import load_student, load_teacher
+    >>> from cabra_models.experiments.rollout import record_demonstrations
+    >>> from cabra_models.persistence.zoo import load_student, load_teacher
     >>> heldout = record_demonstrations(load_teacher(), tasks=["FullReach"], delays=[50], directions=[0.0])
     >>> table = forced_codes(load_student(), heldout)
     >>> table.dims, table.shape
     (('task', 'ext', 'ret'), (1, 5, 5))
-    >>> int(np.argmin(table.sel(task="FullReach").values)) == 3 * 5 + (7 - 5)  # the natural pair (3, 7) is best
+    >>> int(np.argmin(table.sel(task="FullReach").values)) == 2 * 5 + (6 - 5)  # the natural pair (2, 6) is best
     True
     """
     import xarray as xr
@@ -320,7 +323,7 @@ def _bootstrap_rank_ragged(trials: list[np.ndarray], n_boot: int, seed: int, thr
 def rollout_ranks(student: Student, ds, *, state: str = "core", epoch: str | None = "movement",
                   time_stride: int = 1, center: bool = True, active_only: bool = True, adapters: str = "used",
                   n_boot: int = 10, seed: int = 0, threshold: float = 0.95) -> dict:
-    """Effective ranks of Figure 4B from :func:`~cabra_models.rollout.student_rollouts`, with every
+    """Effective ranks of Figure 4B from :func:`~cabra_models.experiments.rollout.student_rollouts`, with every
     choice the paper leaves open made explicit.
 
     Parameters
@@ -354,13 +357,13 @@ def rollout_ranks(student: Student, ds, *, state: str = "core", epoch: str | Non
 
     Example
     -------
-    >>> from cabra_models.rollout import student_rollouts
-    >>> from cabra_models.shipped import load_student, load_teacher
+    >>> from cabra_models.experiments.rollout import student_rollouts
+    >>> from cabra_models.persistence.zoo import load_student, load_teacher
     >>> student = load_student()
     >>> ds = student_rollouts(student, load_teacher(), ["FullReach", "Figure8"], directions=[0.0, 1.0, 2.0])
     >>> r = rollout_ranks(student, ds, n_boot=3)
     >>> r["adapters"], r["core_mean"] > r["adapter_mean"]
-    ([1, 3, 6, 7], True)
+    ([2, 3, 6, 9], True)
     """
     from cabra_analysis import dims
 

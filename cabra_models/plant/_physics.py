@@ -2,8 +2,8 @@
 
 One step of one trial is :func:`_step_one` (forward) and :func:`_step_one_backward` (reverse);
 the batch and rollout entry points loop over trials and steps without the GIL. ``P`` is the packed
-parameter vector of :meth:`cabra_models.arm.ArmParams.packed` (offsets below). The public face of
-these kernels is :class:`cabra_models.arm.Arm`; the fused closed loops of the networks call the
+parameter vector of :meth:`cabra_models.plant.arm.ArmParams.packed` (offsets below). The public face of
+these kernels is :class:`cabra_models.plant.arm.Arm`; the fused closed loops of the networks call the
 batch step directly.
 """
 from __future__ import annotations
