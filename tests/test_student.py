@@ -607,3 +607,21 @@ def test_task_blind_floor_is_no_worse_than_any_other_common_path():
     assert floor["worst"] == max(floor["tasks"].values())
     with pytest.raises(ValueError, match="every task at every delay"):
         task_blind_floor({**demos, ("T0", 50): demos["T0", 25]})
+
+
+def test_init_from_starts_a_run_from_another_students_weights(tmp_path):
+    """A fine-tune (``init_from``) starts from the given weights, loss weights changed, and refuses
+    weights of another architecture, naming the source."""
+    from cabra_models.training.student import StudentJob
+
+    data = _data(_demos())
+    tc = StudentTrainConfig(iterations=2, batch_size=4, warm_iterations=1, eval_every=0, snapshot_every=0)
+    source = train_student(tmp_path / "a", model_config=TINY, train_config=tc, data=data, progress=False)
+    fine = StudentTrainConfig(**{**vars(tc), "init_from": str(tmp_path / "a" / "checkpoint.pt")})
+    start = StudentJob(StudentConfig(n_hidden=16, n_codes=4, kl_z_over="trial"), fine, data).build(seed=7)
+    for (name, a), b in zip(source.state_dict().items(), start.state_dict().values()):
+        assert torch.equal(a, b), name
+    fresh = StudentJob(TINY, tc, data).build(seed=7)
+    assert not all(torch.equal(a, b) for a, b in zip(fresh.parameters(), start.parameters()))
+    with pytest.raises(ValueError, match="do not fit this model config"):
+        StudentJob(StudentConfig(n_hidden=8, n_codes=4), fine, data).build(seed=7)

@@ -36,6 +36,7 @@ from cabra_models.persistence.demonstrations import (
     load_demonstrations,
     save_demonstrations,
 )
+from cabra_models.persistence.zoo import load_student, load_student_checkpoint
 from cabra_models.runtime import rng_preserved, seeded
 from cabra_models.training.loop import (
     JobBase,
@@ -63,6 +64,7 @@ class StudentTrainConfig(TrainConfig):
     demo_repeats: int = 1  # training demonstrations per direction
     demo_noise: bool = False  # teacher noise in the training demonstrations
     demo_seed: int = 0
+    init_from: str | None = None  # start from these weights: a shipped student's folder or a training checkpoint
 
     @classmethod
     def from_stored(cls, stored: dict) -> "StudentTrainConfig":
@@ -115,6 +117,14 @@ class StudentJob(JobBase):
     def build(self, seed: int) -> Student:
         with seeded(seed):  # parameter initialisation only; the caller's generator is left alone
             student = Student(self.model_config)
+        if self.train_config.init_from:  # fine-tuning: the weights (and input statistics) of another student
+            source = Path(self.train_config.init_from)
+            start = load_student(source) if source.is_dir() else load_student_checkpoint(source)
+            try:
+                student.load_state_dict(start.state_dict())
+            except RuntimeError as err:
+                raise ValueError(f"init_from {source}: its weights do not fit this model config ({err})") from err
+            return student
         demos = list(self.data["train"].values())  # every step of every training trial, whatever its length
         student.set_input_statistics(torch.cat([d.obs.reshape(-1, d.obs.shape[-1]) for d in demos])[None],
                                      torch.cat([d.excitation.reshape(-1, d.excitation.shape[-1]) for d in demos])[None])
