@@ -6,6 +6,9 @@ the paper's, with the training-seed spread). This module turns it into
 - ``docs/results.md``: the whole report, one table per figure, with each figure's thumbnail;
 - the "results at a glance" block of ``README.md`` (between ``<!-- glance:start -->`` and
   ``<!-- glance:end -->``): :data:`GLANCE`, about eight headline numbers;
+- ``docs/findings.md`` from the hand-written ``docs/findings.in.md``, whose numbers are
+  placeholders (``{{id}}`` ours, ``{{id|paper}}`` the paper's, ``{{id|seeds}}`` the seed spread)
+  filled from the report, so the prose explains and the numbers cannot drift;
 
 and keeps the ``numbers.json`` they were written from as ``docs/numbers.json``, so a test can
 regenerate both from it and compare (``tests/test_report.py``)::
@@ -34,7 +37,7 @@ from figures.numbers import DASH, format_spread, format_value, to_markdown
 from figures.paths import OUT_DIR, REPO_ROOT
 from figures.registry import FIGURES
 
-__all__ = ["GLANCE", "glance_table", "results_page", "update_readme", "write_pages"]
+__all__ = ["GLANCE", "glance_table", "render_template", "results_page", "update_readme", "write_pages"]
 
 REPO = REPO_ROOT
 DOCS = REPO / "docs"
@@ -94,6 +97,33 @@ def results_page(rows: list[dict[str, Any]]) -> str:
     return "\n".join(out)
 
 
+def render_template(text: str, rows: list[dict[str, Any]]) -> str:
+    """``text`` with each ``{{id}}``, ``{{id|paper}}`` and ``{{id|seeds}}`` replaced from ``rows``.
+
+    >>> render_template("ours {{a}}, paper {{a|paper}}", [{"id": "a", "ours": 0.01234, "paper": 0.01,
+    ...                                                     "approx": True, "seeds_n": 1}])
+    'ours 0.01234, paper ~0.01'
+    """
+    by_id = {r["id"]: r for r in rows}
+
+    def fill(m: re.Match) -> str:
+        key, _, what = m.group(1).partition("|")
+        if key not in by_id:
+            raise KeyError(f"the template names {key!r}, which the numbers report does not hold")
+        r = by_id[key]
+        if what == "paper":
+            return format_value(r["paper"], r.get("approx", False))
+        if what == "seeds":
+            return format_spread(r)
+        if what:
+            raise ValueError(f"unknown placeholder form {m.group(0)!r}: use {{{{id}}}}, {{{{id|paper}}}} or {{{{id|seeds}}}}")
+        if r["ours"] is None:
+            raise ValueError(f"{key!r} has no value of ours in this report ({r['status']})")
+        return format_value(r["ours"])
+
+    return re.sub(r"\{\{([^}]+)\}\}", fill, text)
+
+
 def update_readme(text: str, rows: list[dict[str, Any]]) -> str:
     """``text`` (the README) with its glance block rewritten from ``rows``."""
     if START not in text or END not in text:
@@ -110,8 +140,10 @@ def write_pages(numbers_json: Path, docs: Path = DOCS, readme: Path = REPO / "RE
     if Path(numbers_json).resolve() != (docs / "numbers.json").resolve():
         shutil.copyfile(numbers_json, docs / "numbers.json")
     (docs / "results.md").write_text(results_page(rows), encoding="utf-8")
+    if (docs / "findings.in.md").exists():
+        (docs / "findings.md").write_text(render_template((docs / "findings.in.md").read_text(), rows), encoding="utf-8")
     readme.write_text(update_readme(readme.read_text(), rows), encoding="utf-8")
-    return [docs / "numbers.json", docs / "results.md", readme]
+    return [docs / "numbers.json", docs / "results.md", docs / "findings.md", readme]
 
 
 def main(argv: list[str] | None = None) -> int:

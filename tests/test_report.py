@@ -25,3 +25,9 @@ def test_the_glance_block_changes_when_a_number_does():
     readme = (report.REPO / "README.md").read_text()
     edited = [dict(r, ours=123.0) if r["id"] == report.GLANCE[0][0] else r for r in ROWS]
     assert report.update_readme(readme, edited) != readme
+
+
+def test_the_findings_page_is_its_template_filled_from_the_shipped_numbers():
+    template = (report.DOCS / "findings.in.md").read_text()
+    assert "{{" in template  # its numbers are placeholders
+    assert (report.DOCS / "findings.md").read_text() == report.render_template(template, ROWS)
