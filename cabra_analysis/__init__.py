@@ -13,12 +13,20 @@ Example
 ('task', 'task_other')
 """
 
+from importlib.metadata import PackageNotFoundError, version
+
 from . import dims, dsa, rank, rollouts, subspace
 from .rank import effective_rank
 from .rollouts import load_rollouts, save_rollouts, synthetic_rollouts, validate_rollouts
 from .subspace import random_overlap_baseline, subspace_overlap
 
+try:
+    __version__ = version("cabra")  # one source for the three packages: pyproject.toml
+except PackageNotFoundError:  # a source tree on sys.path without an install
+    __version__ = "0+unknown"
+
 __all__ = [
+    "__version__",
     "dims",
     "dsa",
     "rank",

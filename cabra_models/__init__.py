@@ -1,7 +1,13 @@
 """cabra models: the arm, the task suite, the teacher and the CABRA student, and their training.
 
-Submodules are imported on use (``from cabra_models.plant.arm import Arm``); this top level stays light.
+Subpackages by role, imported on use (``from cabra_models.plant.arm import Arm``); this top level
+stays light. ``__version__`` is the installed distribution's (one source: ``pyproject.toml``).
 """
-__version__ = "0.1.0"
+from importlib.metadata import PackageNotFoundError, version
+
+try:
+    __version__ = version("cabra")
+except PackageNotFoundError:  # a source tree on sys.path without an install
+    __version__ = "0+unknown"
 
 __all__ = ["__version__"]

@@ -39,3 +39,15 @@ def test_a_module_may_not_import_upwards(tmp_path):
     finally:
         bad.unlink()
     assert run.returncode != 0 and "cabra_models.plant._upward_probe -> cabra_models.networks.teacher" in run.stdout
+
+
+def test_the_packages_share_one_version_from_pyproject():
+    import tomllib
+
+    import cabra_analysis
+    import cabra_models
+
+    declared = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    assert cabra_models.__version__ == cabra_analysis.__version__ == declared
+    for package in ("cabra_models", "cabra_analysis", "figures"):
+        assert (ROOT / package / "py.typed").is_file()
