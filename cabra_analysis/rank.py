@@ -165,8 +165,8 @@ def effective_rank(
         Must have ``feature_dim``, ``time_dim`` and every dim in ``trial_dims``; any
         other dims (e.g. ``task``, ``code``) are kept and computed separately.
     feature_dim : str, default "unit"
-    trial_dims : sequence of str, default ("condition", "repeat")
-        Dims that together index trials (stacked, then resampled).
+    trial_dims : str or sequence of str, default ("condition", "repeat")
+        Dims that together index trials (stacked, then resampled); a string names one dim.
     time_dim : str, default "time"
     threshold : float, default 0.95
     n_boot : int, default 10
@@ -176,7 +176,8 @@ def effective_rank(
     Returns
     -------
     xarray.Dataset
-        ``rank`` (all trials), ``bootstrap`` (with a ``bootstrap`` dim), ``mean``, ``std``
+        ``rank`` (all trials), ``resampled`` (the rank of each resample, on an integer
+        ``bootstrap`` dim 0 .. n_boot-1, so two results subtract and concatenate), ``mean``, ``std``
         (ddof=1 over resamples: the bootstrap standard error of the estimate) and ``sem``
         (``std / sqrt(n_boot)``: the standard error of the mean over resamples, as the
         paper's "mean +- standard error over 10 resamples"); NaN spread for ``n_boot=1``.
@@ -186,14 +187,19 @@ def effective_rank(
     >>> from cabra_analysis.rollouts import synthetic_rollouts
     >>> ds = synthetic_rollouts(n_tasks=2, n_time=30, seed=0)
     >>> er = effective_rank(ds["hidden"], n_boot=4)
-    >>> er["bootstrap"].dims
-    ('task', 'bootstrap')
+    >>> er["resampled"].dims, er["bootstrap"].values.tolist()
+    (('task', 'bootstrap'), [0, 1, 2, 3])
     """
     if not isinstance(da, xr.DataArray):
         raise TypeError(f"expected an xarray.DataArray, got {type(da).__name__}")
-    trial_dims = list(trial_dims)
+    trial_dims = [trial_dims] if isinstance(trial_dims, str) else list(trial_dims)
+    if n_boot > 1 and not trial_dims:
+        raise ValueError(f"trial_dims=() leaves no trials to resample for n_boot={n_boot}: name the dims that "
+                         f"index trials (e.g. trial_dims='trial'), or pass n_boot=1")
     require_dims(da, trial_dims + [time_dim, feature_dim], "da")
     tmp = "__trials__"  # private name: trial_dims may already contain "trial"
+    # the trials' labels are not needed (and a trial dim that is itself a stacked multi-index cannot stack again)
+    da = da.drop_vars([c for c in da.coords if set(da[c].dims) & set(trial_dims)])
     stacked = da.stack({tmp: trial_dims}) if trial_dims else da.expand_dims(tmp)
     stacked = stacked.drop_vars([c for c in stacked.coords if tmp in stacked[c].dims])
     core = [tmp, time_dim, feature_dim]
@@ -218,5 +224,5 @@ def effective_rank(
                  n_boot=int(n_boot), seed=-1 if seed is None else int(seed),
                  feature_dim=feature_dim, trial_dims=",".join(trial_dims),
                  cabra_version=cabra_version())
-    return xr.Dataset({"rank": full, "bootstrap": boot, "mean": mean, "std": std, "sem": sem},
+    return xr.Dataset({"rank": full, "resampled": boot, "mean": mean, "std": std, "sem": sem},
                       attrs=attrs)

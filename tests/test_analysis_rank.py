@@ -48,10 +48,10 @@ def test_bootstrap_dataset_is_seeded_and_labelled():
     b = rank.effective_rank(ds["hidden"], n_boot=5, seed=7)
     c = rank.effective_rank(ds["perturbation"], n_boot=5, seed=7)
     xr.testing.assert_identical(a, b)
-    assert a["bootstrap"].dims == (dims.TASK, dims.BOOTSTRAP)
-    assert a["bootstrap"].sizes[dims.BOOTSTRAP] == 5
-    np.testing.assert_allclose(a["mean"], a["bootstrap"].mean(dims.BOOTSTRAP))
-    np.testing.assert_allclose(a["sem"], a["bootstrap"].std(dims.BOOTSTRAP, ddof=1) / np.sqrt(5))
+    assert a["resampled"].dims == (dims.TASK, dims.BOOTSTRAP)
+    assert a["resampled"].sizes[dims.BOOTSTRAP] == 5
+    np.testing.assert_allclose(a["mean"], a["resampled"].mean(dims.BOOTSTRAP))
+    np.testing.assert_allclose(a["sem"], a["resampled"].std(dims.BOOTSTRAP, ddof=1) / np.sqrt(5))
     assert (c["rank"] <= 4).all()  # the perturbation has rank n_latent = 4
     assert a.attrs["n_boot"] == 5 and a.attrs["seed"] == 7
 
@@ -92,3 +92,30 @@ def test_bad_input_messages():
     da = xr.DataArray(np.zeros((3, 4)), dims=("time", "unit"))
     with pytest.raises(ValueError, match=r"missing \['condition', 'repeat'\]"):
         rank.effective_rank(da)
+
+
+def test_bootstraps_compose_subtract_and_concatenate():
+    """Resamples sit on an integer bootstrap dim: two networks' bootstraps subtract element by element
+    and per-condition results concatenate (a dim coordinate of repeated rank values broke both)."""
+    import xarray as xr
+
+    from cabra_analysis.rank import effective_rank
+    from cabra_analysis.rollouts import synthetic_rollouts
+
+    a = effective_rank(synthetic_rollouts(n_tasks=2, n_time=30, seed=0)["hidden"], n_boot=4)
+    b = effective_rank(synthetic_rollouts(n_tasks=2, n_time=30, seed=1)["hidden"], n_boot=4)
+    assert a["bootstrap"].values.tolist() == [0, 1, 2, 3]
+    diff = a["resampled"] - b["resampled"]
+    assert diff.sizes["bootstrap"] == 4 and np.allclose(diff.values, a["resampled"].values - b["resampled"].values)
+    both = xr.concat([a, b], dim="network")
+    assert both["resampled"].dims == ("network", "task", "bootstrap")
+
+
+def test_a_bootstrap_with_nothing_to_resample_is_refused_and_a_single_trial_dim_may_be_a_string():
+    from cabra_analysis.rank import effective_rank
+    from cabra_analysis.rollouts import synthetic_rollouts
+
+    h = synthetic_rollouts(n_tasks=2, n_time=30, seed=0)["hidden"].stack(trial=("condition", "repeat"))
+    with pytest.raises(ValueError, match="no trials to resample"):
+        effective_rank(h, trial_dims=(), n_boot=3)
+    assert effective_rank(h, trial_dims="trial", n_boot=3)["resampled"].sizes["bootstrap"] == 3
