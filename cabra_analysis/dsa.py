@@ -931,6 +931,7 @@ def operator_distance(
         return _wasserstein_eigs(np.linalg.eigvals(A), np.linalg.eigvals(B), wasserstein_padding)
     _check_same_size(A, B, score_method)
     max_iter = check_int(max_iter, "max_iter", minimum=0)
+    n_restarts = None if n_restarts is None else check_int(n_restarts, "n_restarts", minimum=0)
     tol = _check_tol(tol)
     # both run on one BLAS thread: r x r products are too small to gain from more, and
     # threads that wait on each other slow thousands of them down badly on shared cores
@@ -1206,6 +1207,7 @@ def compare(
         pairs = ([(i, j) for i in range(n_x) for j in range(i + 1, n_x)] if ys is None
                  else [(i, n_x + j) for i in range(n_x) for j in range(len(ys))])
         max_iter = check_int(max_iter, "max_iter", minimum=0)
+        n_restarts = None if n_restarts is None else check_int(n_restarts, "n_restarts", minimum=0)
         tol = _check_tol(tol)
 
         def fit(arr: np.ndarray):

@@ -114,6 +114,7 @@ def validate_rollouts(ds: xr.Dataset, required: Iterable[str] = REQUIRED_VARIABL
     """
     if not isinstance(ds, xr.Dataset):
         raise TypeError(f"expected an xarray.Dataset of rollouts, got {type(ds).__name__}")
+    required = [required] if isinstance(required, str) else list(required)  # one name, not its letters
     problems = []
     missing_dims = [d for d in LEADING_DIMS if d not in ds.dims]
     if missing_dims:

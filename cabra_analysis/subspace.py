@@ -270,6 +270,7 @@ def random_overlap_baseline(
     n_features = check_int(n_features, "n_features")
     m = check_int(m, "m")
     n_samples = check_int(n_samples, "n_samples")
+    chunk = check_int(chunk, "chunk")
     if m > n_features:
         raise ValueError(f"m={m} is larger than n_features={n_features}")
     rng = np.random.default_rng(seed)

@@ -80,3 +80,21 @@ def test_bad_input_messages():
         subspace.overlap_np(np.eye(3)[:, :1], np.eye(4)[:, :1])
     with pytest.raises(ValueError, match="infinite"):
         subspace.principal_components_np(np.array([[np.inf, 0.0], [1.0, 1.0]]), 1)
+
+
+def test_invalid_parameters_are_refused_with_their_names():
+    """A negative chunk returned uninitialised memory; a negative n_restarts ran and was recorded."""
+    import numpy as np
+    import pytest
+
+    from cabra_analysis import dsa, rollouts
+    from cabra_analysis.subspace import random_overlap_baseline
+
+    with pytest.raises(ValueError, match="chunk"):
+        random_overlap_baseline(10, 2, n_samples=5, chunk=-1)
+    A = np.eye(3) * 0.5
+    with pytest.raises(ValueError, match="n_restarts"):
+        dsa.operator_distance(A, A, n_restarts=-1)
+    ds = rollouts.synthetic_rollouts(n_tasks=1, n_conditions=2, n_repeats=1, n_time=5)
+    with pytest.raises(ValueError, match=r"missing variable\(s\) \['hidden'\]"):
+        rollouts.validate_rollouts(ds.drop_vars("hidden"), required="hidden")
