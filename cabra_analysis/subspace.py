@@ -68,8 +68,14 @@ def principal_components_np(X: np.ndarray, m: int, center: bool = True) -> np.nd
     m = check_int(m, "m")
     if m > X.shape[-1]:
         raise ValueError(f"m={m} is larger than the number of features {X.shape[-1]}")
+    if m > X.shape[-2]:
+        raise ValueError(f"m={m} is larger than the number of samples {X.shape[-2]}: the axes past the data's "
+                         f"rank would be arbitrary")
     if center:
         X = X - X.mean(axis=-2, keepdims=True)
+    if np.any(np.einsum("...ij,...ij->...", X, X) == 0):
+        raise ValueError("X: has zero variance (constant data, or values so small that their squares underflow): "
+                         "its principal subspace is undefined")
     if X.shape[-2] >= X.shape[-1]:  # eigenvectors of the (features x features) Gram: BLAS-3
         _, vec = np.linalg.eigh(np.swapaxes(X, -1, -2) @ X)
         return vec[..., ::-1][..., :m]

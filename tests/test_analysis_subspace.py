@@ -98,3 +98,17 @@ def test_invalid_parameters_are_refused_with_their_names():
     ds = rollouts.synthetic_rollouts(n_tasks=1, n_conditions=2, n_repeats=1, n_time=5)
     with pytest.raises(ValueError, match=r"missing variable\(s\) \['hidden'\]"):
         rollouts.validate_rollouts(ds.drop_vars("hidden"), required="hidden")
+
+
+@pytest.mark.parametrize("scale", [0.0, 1e-300])
+def test_data_without_measurable_variance_is_refused_as_effective_rank_refuses_it(scale):
+    """Constant data (or data whose squares underflow) gave overlap 1.0 for every pair."""
+    import numpy as np
+
+    from cabra_analysis.subspace import principal_components_np
+
+    X = np.ones((20, 6)) + scale * np.random.default_rng(0).standard_normal((20, 6))
+    with pytest.raises(ValueError, match="zero variance"):
+        principal_components_np(X, 2)
+    with pytest.raises(ValueError, match="larger than the number of samples"):
+        principal_components_np(np.random.default_rng(0).standard_normal((3, 6)), 4)
