@@ -50,7 +50,7 @@ import torch
 from cabra_models.plant.arm import START_POSTURE, STATE_LAYOUT, Arm
 from cabra_models.runtime import seeded, torch_settings
 
-#: the throughput goals (issue #19), checked by each benchmark's report: (what, bound, unit). They
+#: the throughput goals, checked by each benchmark's report: (what, bound, unit). They
 #: were set from timings on a 2-core machine with bfloat16 matrix units, where the student's
 #: after-the-loop gradient products run in bfloat16; without them (see :func:`machine`) the same
 #: code is about twice as slow, so read a miss there against the same machine's earlier timings.

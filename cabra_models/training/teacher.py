@@ -172,7 +172,7 @@ def train_teacher(out_dir: str | Path, model_config: TeacherConfig | None = None
         an uninterrupted run reaches; a ``train_config`` given with ``resume`` replaces the stored
         schedule (to lengthen or shorten a run), with a warning. The model config is the stored one.
     stop_after : int, optional
-        Stop (with a checkpoint) after this many iterations in this call; for tests and sessions.
+        Stop (with a checkpoint) after this many iterations in this call (tests, or a run split over sittings).
     """
     ckpt = Path(out_dir) / "checkpoint.pt"
     if resume and ckpt.exists():
