@@ -308,7 +308,7 @@ def panel_hand_l1(ax: Axes, data: xr.Dataset) -> None:
     ax.set_yscale("log")
     ax.set_xlabel("training iteration")
     ax.set_ylabel("held-out hand L1 (m)")
-    ax.legend(ncol=2, loc="lower left", handlelength=1.2, columnspacing=0.8, fontsize=5)
+    ax.legend(ncol=2, loc="upper right", handlelength=1.2, columnspacing=0.8, fontsize=5)  # the curves fall from the upper left
 
 
 def panel_ranks(ax: Axes, data: xr.Dataset) -> None:
