@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import time
 from pathlib import Path
@@ -15,6 +14,7 @@ from cabra_models.experiments.transfer import (
     load_transfer,
     merge_conflict,
     merge_transfer,
+    recorded_parts,
     run_identity,
     run_transfer,
     save_transfer,
@@ -129,8 +129,7 @@ def _print_transfer(ds) -> None:
         per = {f"{t}/{v}": float(sec.sel(network=n, target=t, variant=v)) for t in ds.target.values.tolist()
                for v in ds.variant.values.tolist()}
         print(f"  {n}: " + ", ".join(f"{k} {x:.3f}" for k, x in per.items() if not math.isnan(x)))
-    parts = json.loads(ds.attrs["parts"]) if "parts" in ds.attrs else [ds.attrs]  # merged, or one run
-    for part in parts:
+    for part in recorded_parts(ds.attrs):
         if "wall_seconds" in part:
             print(f"wall time {part['wall_seconds']:.0f} s: {part.get('command', '')}")
 

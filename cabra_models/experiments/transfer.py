@@ -112,6 +112,7 @@ from cabra_models.plant.tasks import (
 
 __all__ = [
     "NETWORKS",
+    "recorded_parts",
     "SEGMENT_SOURCES",
     "TARGET_STEPS",
     "TRANSFER_DIR",
@@ -602,7 +603,7 @@ def _part(attrs: Mapping) -> dict:
     return {k: json.loads(attrs[k]) if k == "ran" else attrs[k] for k in _RUN_ATTRS if k in attrs}
 
 
-def _parts(attrs: Mapping) -> list[dict]:
+def recorded_parts(attrs: Mapping) -> list[dict]:
     """The invocations that made a dataset: its merged ``parts``, or itself as the one part."""
     return json.loads(attrs["parts"]) if attrs.get("parts") else [_part(attrs)]
 
@@ -680,7 +681,7 @@ def merge_transfer(old, new):
     order = lambda dim: list(dict.fromkeys(old[dim].values.tolist() + new[dim].values.tolist()))
     merged = merged.reindex(network=order("network"), target=order("target"), variant=order("variant"))
     steps = {**json.loads(old.attrs["steps_per_target"]), **json.loads(new.attrs["steps_per_target"])}
-    parts = _parts(old.attrs) + _parts(new.attrs)
+    parts = recorded_parts(old.attrs) + recorded_parts(new.attrs)
     attrs = {**old.attrs, **new.attrs, "steps_per_target": json.dumps(steps), "parts": json.dumps(parts)}
     for k in _RUN_ATTRS:
         attrs.pop(k, None)
