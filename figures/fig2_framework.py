@@ -10,7 +10,7 @@ A (left)
     one-hot is constant and named in the title), epochs shaded.
 A (right)
     The arm at postures along that trial, drawn from the arm's own geometry (link lengths of
-    :class:`cabra_models.plant.arm.ArmParams`; joint angles from the hand by two-link inverse kinematics,
+    :class:`cabra_models.plant.arm.ArmParams`; joint angles from the hand by the arm's inverse kinematics,
     elbow in its joint range), and the hand path.
 B (three panels)
     The encoder on one real demonstration of each task: p(task) (rows: the task demonstrated),
@@ -58,7 +58,6 @@ __all__ = [
     "Fig2Config",
     "compute",
     "draw",
-    "inverse_kinematics",
     "numbers",
     "panel_active_codes",
     "panel_arm",
@@ -92,27 +91,6 @@ class Fig2Config:
 SMALL = Fig2Config(tasks=("FullReach", "Figure8"))
 
 
-def inverse_kinematics(hand: np.ndarray) -> np.ndarray:
-    """Joint angles (shoulder, elbow) ``(..., 2)`` of the two-link arm for hand positions ``(..., 2)``
-    (shoulder at the origin, elbow angle in [0, pi], as the arm's joint range allows).
-
-    Examples
-    --------
-    >>> from cabra_models.plant.arm import START_POSTURE, fingertip
-    >>> q = inverse_kinematics(fingertip(START_POSTURE))
-    >>> bool(np.allclose(q, START_POSTURE))
-    True
-    """
-    from cabra_models.plant.arm import ArmParams
-
-    p = ArmParams()
-    x, y = hand[..., 0], hand[..., 1]
-    c2 = np.clip((x**2 + y**2 - p.l1**2 - p.l2**2) / (2 * p.l1 * p.l2), -1.0, 1.0)
-    q2 = np.arccos(c2)
-    q1 = np.arctan2(y, x) - np.arctan2(p.l2 * np.sin(q2), p.l1 + p.l2 * np.cos(q2))
-    return np.stack([q1, q2], -1)
-
-
 def compute(student, teacher, config: Fig2Config = Fig2Config()) -> xr.Dataset:
     """The teacher's trial, the arm's postures and the encoder's and decoder's outputs.
 
@@ -127,7 +105,7 @@ def compute(student, teacher, config: Fig2Config = Fig2Config()) -> xr.Dataset:
     import torch
 
     from cabra_models.experiments.rollout import student_rollouts
-    from cabra_models.plant.arm import ArmParams, fingertip
+    from cabra_models.plant.arm import ArmParams, fingertip, inverse_kinematics
     from cabra_models.plant.tasks import CUE_SLICE, TASK_INPUT_NAMES, compound_batch
 
     if config.shown_task not in config.tasks:

@@ -12,7 +12,16 @@ import numpy as np
 import pytest
 import torch
 
-from cabra_models.plant.arm import START_POSTURE, STATE_LAYOUT, STATE_SIZE, Arm, ArmParams, fingertip, to_mjcf
+from cabra_models.plant.arm import (
+    START_POSTURE,
+    STATE_LAYOUT,
+    STATE_SIZE,
+    Arm,
+    ArmParams,
+    fingertip,
+    inverse_kinematics,
+    to_mjcf,
+)
 
 mn = pytest.importorskip("motornet", reason="motornet is the reference: pip install -e .[test]")
 
@@ -279,3 +288,12 @@ def test_step_refuses_a_backward_through_inputs_modified_in_place():
             (state if which == "state" else u).add_(0.01)
         with pytest.raises(RuntimeError, match="modified by an inplace operation"):
             out.sum().backward()
+
+
+def test_inverse_kinematics_inverts_the_fingertip():
+    q = np.stack(np.meshgrid(np.linspace(0.1, 2.2, 7), np.linspace(0.05, 2.6, 6)), -1).reshape(-1, 2)
+    back = inverse_kinematics(fingertip(q))
+    np.testing.assert_allclose(back[:, 1], q[:, 1], atol=1e-9)  # the elbow, in its joint range
+    np.testing.assert_allclose(np.exp(1j * back[:, 0]), np.exp(1j * q[:, 0]), atol=1e-9)  # the shoulder, mod 2 pi
+    with pytest.raises(ValueError, match=r"shape \(\.\.\., 2\)"):
+        inverse_kinematics(np.zeros(3))

@@ -78,6 +78,7 @@ __all__ = [
     "STATE_LAYOUT",
     "STATE_SIZE",
     "fingertip",
+    "inverse_kinematics",
     "to_mjcf",
 ]
 
@@ -214,6 +215,27 @@ def fingertip(q) -> np.ndarray:
     q = np.asarray(q, dtype=np.float64)
     q1, q12 = q[..., 0], q[..., 0] + q[..., 1]
     return np.stack([p.l1 * np.cos(q1) + p.l2 * np.cos(q12), p.l1 * np.sin(q1) + p.l2 * np.sin(q12)], axis=-1)
+
+
+def inverse_kinematics(hand) -> np.ndarray:
+    """Joint angles (shoulder, elbow) ``(..., 2)`` for hand positions ``(..., 2)`` in metres, the inverse of
+    :func:`fingertip` (shoulder at the origin, elbow angle in [0, pi], as the arm's joint range allows; the
+    shoulder angle in (-pi, pi]). Hands out of reach are placed at the nearest reachable distance.
+
+    Example
+    -------
+    >>> bool(np.allclose(inverse_kinematics(fingertip(START_POSTURE)), START_POSTURE))
+    True
+    """
+    p = ArmParams()
+    hand = np.asarray(hand, dtype=np.float64)
+    if hand.shape[-1:] != (2,):
+        raise ValueError(f"inverse_kinematics: expected hand positions of shape (..., 2), got {hand.shape}")
+    x, y = hand[..., 0], hand[..., 1]
+    c2 = np.clip((x**2 + y**2 - p.l1**2 - p.l2**2) / (2 * p.l1 * p.l2), -1.0, 1.0)
+    q2 = np.arccos(c2)
+    q1 = np.arctan2(y, x) - np.arctan2(p.l2 * np.sin(q2), p.l1 + p.l2 * np.cos(q2))
+    return np.stack([q1, q2], -1)
 
 
 class NonFiniteExcitation(ValueError):
