@@ -90,12 +90,6 @@ class Fig3Config:
 SMALL = Fig3Config(tasks=("FullReach", "Figure8"), directions=(0.0, math.pi / 2), shown_directions=(0.0,))
 
 
-def _batch_kl(usage: np.ndarray) -> float:
-    """KL of a code usage (over one segment's valid codes) to uniform, nats."""
-    q = usage[usage > 0]
-    return float(np.sum(q * np.log(q)) + np.log(usage.size))
-
-
 def compute(student, teacher, config: Fig3Config = Fig3Config()) -> xr.Dataset:
     """Forced-code tables, natural pairs, hand L1 and hand paths (see the module docstring).
 
@@ -111,6 +105,7 @@ def compute(student, teacher, config: Fig3Config = Fig3Config()) -> xr.Dataset:
 
     from cabra_models.experiments.evaluate import forced_codes
     from cabra_models.experiments.rollout import record_demonstrations, student_rollouts_from_demonstrations
+    from cabra_models.networks.segmentation import kl_usage_uniform
     from cabra_models.persistence.checkpoint import weights_hash
     from cabra_models.plant.tasks import direction_grid
 
@@ -170,7 +165,7 @@ def compute(student, teacher, config: Fig3Config = Fig3Config()) -> xr.Dataset:
         attrs={"config": json.dumps(asdict(config)), "student_hash": roll.attrs["checkpoint_hash"],
                "teacher_hash": roll.attrs["teacher_checkpoint_hash"], "conditions": roll.attrs["conditions"],
                "beta_z": beta_z, "kl_z_over": student.config.kl_z_over,
-               "ret_kl_natural": _batch_kl(usage), "ret_kl_shared": _batch_kl(share_usage)
+               "ret_kl_natural": kl_usage_uniform(usage), "ret_kl_shared": kl_usage_uniform(share_usage)
                if best_split is not None else float("nan"),
                "share_pair": json.dumps([int(c + P) for c in best_pair]) if best_pair else "[]",
                "share_hand_l1": best_cost, "natural_hand_l1": float(natural_cell.mean())},

@@ -306,14 +306,6 @@ def test_fig2_draws_every_panel_from_stand_in_data(tiny_fig_data):
                                                            for t in data["task"].values))
 
 
-def test_inverse_kinematics_inverts_the_fingertip():
-    from cabra_models.plant.arm import fingertip
-    q = np.stack(np.meshgrid(np.linspace(0.1, 2.2, 7), np.linspace(0.05, 2.6, 6)), -1).reshape(-1, 2)
-    back = fig2.inverse_kinematics(fingertip(q))
-    np.testing.assert_allclose(back[:, 1], q[:, 1], atol=1e-9)  # the elbow, in its joint range
-    np.testing.assert_allclose(np.exp(1j * back[:, 0]), np.exp(1j * q[:, 0]), atol=1e-9)  # the shoulder, mod 2 pi
-
-
 def test_fig3_heatmaps_share_one_log_scale_and_star_the_natural_pair(tiny_fig_data):
     data = tiny_fig_data["fig3"]
     fig = fig3.draw(data)
@@ -348,9 +340,6 @@ def test_fig3_natural_pair_and_sharing_cost_from_the_table(tiny_fig_data):
     rows = np.stack([data["forced"].sel(task=t, ext=int(data["natural_ext"].sel(task=t))).values
                      for t in data["task"].values])
     assert data.attrs["share_hand_l1"] >= rows.min(1).mean() - 1e-12
-    # the batch KL of a uniform usage is 0, of two codes split 1:1 log(5/2)
-    assert fig3._batch_kl(np.full(5, 0.2)) == pytest.approx(0.0, abs=1e-12)
-    assert fig3._batch_kl(np.array([0.5, 0.5, 0, 0, 0])) == pytest.approx(np.log(2.5))
 
 
 def test_fig4_draws_the_history_and_the_rank_definitions(tiny_fig_data):

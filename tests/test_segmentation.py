@@ -13,6 +13,7 @@ from cabra_models.networks.segmentation import (
     code_entropy,
     kl_boundary,
     kl_codes_uniform,
+    kl_usage_uniform,
     phase_mask,
     phase_mask_logits,
     poisson_log_prior,
@@ -163,3 +164,15 @@ def test_kl_boundary_against_hand_computation():
     assert float(kl_boundary(lp.clone(), lp)) == pytest.approx(0.0, abs=1e-12)
     with pytest.raises(ValueError, match="steps"):
         kl_boundary(logits, lp[:, :-1])
+
+
+def test_kl_of_a_usage_is_the_batch_kl_of_the_trials_that_make_it():
+    logits = torch.randn(7, 1, 5, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    usage = torch.softmax(logits[:, 0], -1).mean(0).numpy()
+    assert kl_usage_uniform(usage) == pytest.approx(float(kl_codes_uniform(logits, False, over="batch")), rel=1e-12)
+    assert kl_usage_uniform(np.full(5, 0.2)) == pytest.approx(0.0, abs=1e-12)
+    assert kl_usage_uniform([0.5, 0.5, 0, 0, 0]) == pytest.approx(math.log(2.5))  # unused codes: 0 log 0 = 0
+    for bad in ([0.5, 0.6], [[0.5, 0.5]], [], [1.5, -0.5]):
+        with pytest.raises(ValueError, match="one distribution over a segment's codes"):
+            kl_usage_uniform(bad)
+

@@ -36,6 +36,7 @@ __all__ = [
     "gumbel_noise",
     "kl_boundary",
     "kl_codes_uniform",
+    "kl_usage_uniform",
     "phase_mask",
     "phase_mask_logits",
     "poisson_log_prior",
@@ -231,8 +232,34 @@ def kl_codes_uniform(logits: torch.Tensor, phase_split: bool = True, *, over: st
     for lq in _valid_log_q(logits, phase_split):  # (B, K_valid)
         if over == "batch":
             lq = torch.logsumexp(lq, 0, keepdim=True) - math.log(lq.shape[0])  # log of the batch-mean q
-        total = total + (lq.exp() * lq).sum(-1).mean() + math.log(lq.shape[1])
+        total = total + _mean_kl_to_uniform(lq)
     return total
+
+
+def _mean_kl_to_uniform(log_q: torch.Tensor) -> torch.Tensor:
+    """KL(q || uniform) over the last axis from log q, ``sum_i q_i log q_i + log K``, averaged over rows."""
+    return (log_q.exp() * log_q).sum(-1).mean() + math.log(log_q.shape[-1])
+
+
+def kl_usage_uniform(usage) -> float:
+    """The batch KL_z term of one segment's code usage: KL(usage || uniform over its codes), nats.
+
+    ``usage`` is the marginal code distribution over a segment's valid codes (the batch-mean q that
+    :func:`kl_codes_uniform` with ``over="batch"`` penalises, or code counts normalised to sum to 1);
+    codes it never uses contribute nothing (``0 log 0 = 0``).
+
+    Example
+    -------
+    >>> abs(kl_usage_uniform([0.2] * 5)) < 1e-12                  # every code equally: nothing
+    True
+    >>> round(kl_usage_uniform([0.5, 0.5, 0, 0, 0]), 6) == round(math.log(2.5), 6)   # two of five
+    True
+    """
+    q = torch.as_tensor(usage, dtype=torch.float64)
+    if q.ndim != 1 or q.numel() == 0 or bool((q < 0).any()) or abs(float(q.sum()) - 1) > 1e-6:
+        raise ValueError(f"kl_usage_uniform: expected one distribution over a segment's codes (1-D, "
+                         f"non-negative, summing to 1), got shape {tuple(q.shape)} summing to {float(q.sum()):g}")
+    return float(_mean_kl_to_uniform(torch.where(q > 0, q.log(), torch.zeros_like(q))))
 
 
 def _valid_log_q(logits: torch.Tensor, phase_split: bool):
