@@ -431,6 +431,7 @@ def bench_adapters(batch: int = 32, hidden: int = 256, n_codes: int = 10, thread
     (the phase mask), uniform over the batch rows."""
     from cabra_models.networks._kernels.numpy_ops import mm_into, one_blas_thread, tanh_
     from cabra_models.networks._kernels.student_decoder import _code_blocks
+    from cabra_models.networks.student import Student, StudentConfig
 
     B, H, K = batch, hidden, n_codes
     gen = torch.Generator().manual_seed(0)
@@ -484,10 +485,16 @@ def bench_adapters(batch: int = 32, hidden: int = 256, n_codes: int = 10, thread
     with one_blas_thread():
         for name, (fn, rows) in layouts.items():
             res[name] = {"us": _best_of(fn, repeats)[1] * 1e6, "mmac": 2 * rows * H * H / 1e6}
-    ref = outs["per code"]
-    for name in ("slots merged", "padded bmm"):
-        if not torch.allclose(outs[name], ref, atol=1e-5):
-            raise AssertionError(f"adapter layout {name!r} differs from the per-code one")
+    student = Student(StudentConfig(n_hidden=H, n_codes=K))  # the model's own formula, for the check
+    with torch.no_grad():
+        student.adapter_in.copy_(W_in_T.transpose(1, 2))
+        student.adapter_out.copy_(W_out_T.transpose(1, 2))
+        every = student.adapter_perturbation(h)  # (K, B, H)
+    rows = torch.arange(B)
+    ref = torch.cat([every[codes[:, 0], rows], every[codes[:, 1], rows]])
+    for name, out in outs.items():
+        if not torch.allclose(out, ref, atol=1e-5):
+            raise AssertionError(f"adapter layout {name!r} differs from Student.adapter_perturbation")
     res["weights_mb"] = 2 * len(present) * H * H * 4 / 1e6
     return res
 

@@ -130,6 +130,25 @@ def test_decoder_equals_an_lstmcell_closed_loop_when_adapters_are_zero(batch, st
     torch.testing.assert_close(dec.hand.detach(), torch.stack(hands, 1), rtol=0, atol=1e-10)
 
 
+def test_adapter_perturbation_is_what_the_decoder_adds_to_the_core(batch):
+    student = _student().double()
+    B, L = batch.obs.shape[:2]
+    z = torch.zeros(B, 2, 4, dtype=torch.float64)
+    z[:, 0, 1] = z[:, 1, 2] = 1
+    sigma = (torch.arange(L) >= 20).double().expand(B, L)
+    with torch.no_grad():
+        dec = student.decode(batch.cues.double(), z, sigma, record_core=True)
+        every = student.adapter_perturbation(dec.core)  # (K, B, L, H)
+    active = torch.where(sigma.bool(), 2, 1)  # the segment's code at each step
+    want = dec.core + every.permute(1, 2, 0, 3)[torch.arange(B)[:, None], torch.arange(L), active]
+    torch.testing.assert_close(dec.hidden, want, rtol=0, atol=1e-10)
+    torch.testing.assert_close(student.adapter_perturbation(dec.core, 3), every[3], rtol=0, atol=0)
+    with pytest.raises(ValueError, match=r"code must be in \[0, 4\), got 4"):
+        student.adapter_perturbation(dec.core, 4)
+    with pytest.raises(ValueError, match=r"shape \(\.\.\., 16\)"):
+        student.adapter_perturbation(dec.core[..., :3])
+
+
 def test_input_statistics_standardise_the_encoder_input(batch):
     student = _student()
     student.set_input_statistics(batch.obs, batch.excitation)

@@ -206,9 +206,7 @@ def adapter_ranks(student: Student, rollouts: list[dict], *, time_stride: int = 
     if h.shape[0] > max_trials:
         h = h[torch.linspace(0, h.shape[0] - 1, max_trials).round().long()]
     N, T, _ = h.shape
-    flat = h.reshape(N * T, H)
-    deltas = torch.stack([torch.tanh(flat @ student.adapter_in[k].T) @ student.adapter_out[k].T
-                          for k in range(K)], 0).reshape(K, N, T, H)  # (K, N, T, H)
+    deltas = student.adapter_perturbation(h)  # (K, N, T, H)
 
     def stats(x: np.ndarray) -> tuple[float, float]:
         boots = bootstrap_effective_rank_np(x, n_boot=n_boot, seed=seed, threshold=threshold).astype(float)
@@ -408,7 +406,7 @@ def rollout_ranks(student: Student, ds, *, state: str = "core", epoch: str | Non
     else:
         h = torch.as_tensor(trials("core")).reshape(-1, H)
         for k in ks:
-            dk = (torch.tanh(h @ student.adapter_in[k].T) @ student.adapter_out[k].T).reshape(man.shape)
+            dk = student.adapter_perturbation(h, k).reshape(man.shape)
             per_k[k] = list(dk.numpy())
     stats = {k: _bootstrap_rank_ragged(v, n_boot, seed, threshold, center) for k, v in per_k.items()
              if any(len(x) for x in v)}

@@ -338,6 +338,31 @@ class Student(nn.Module):
             return self._decode_fused(terms, self.mixing_weights(z, sigma), zd.argmax(-1), sigma, record_core)
         return self.decode_reference(cues, z, sigma, record_core=record_core)
 
+    def adapter_perturbation(self, h: torch.Tensor, code: int | None = None) -> torch.Tensor:
+        """Adapter ``code``'s perturbation of core states ``h`` (..., H), Delta_k(h) = W_out_k tanh(W_in_k h)
+        (..., H), or with ``code=None`` every adapter's, stacked first: (K, ..., H). The decoder adds the
+        active codes' perturbations, weighted by their mixing weights, to the core state the readout reads.
+
+        Example
+        -------
+        >>> student = Student(StudentConfig(n_hidden=8))
+        >>> h = torch.randn(3, 8)
+        >>> tuple(student.adapter_perturbation(h).shape), tuple(student.adapter_perturbation(h, 2).shape)
+        ((10, 3, 8), (3, 8))
+        """
+        K, H = self.config.n_codes, self.config.n_hidden
+        if not self.config.use_adapters:
+            raise ValueError("adapter_perturbation: this student has no adapters (use_adapters=False)")
+        if h.shape[-1:] != (H,):
+            raise ValueError(f"adapter_perturbation: expected core states of shape (..., {H}), got {tuple(h.shape)}")
+        if code is not None:
+            if not 0 <= code < K:
+                raise ValueError(f"adapter_perturbation: code must be in [0, {K}), got {code}")
+            return torch.tanh(h @ self.adapter_in[code].T) @ self.adapter_out[code].T
+        flat = h.reshape(-1, H)
+        return torch.stack([torch.tanh(flat @ self.adapter_in[k].T) @ self.adapter_out[k].T
+                            for k in range(K)], 0).reshape(K, *h.shape)
+
     @staticmethod
     def mixing_weights(z: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
         """Each step's adapter weights w (B, L, K) = (1 - sigma_t) z_0 + sigma_t z_1."""
