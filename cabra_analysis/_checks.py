@@ -6,7 +6,7 @@ everywhere: they say what was expected and what arrived.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import xarray as xr
@@ -100,3 +100,81 @@ def check_int(value: Any, name: str, minimum: int = 1) -> int:
     if value < minimum:
         raise ValueError(f"{name}: expected an integer >= {minimum}, got {value}")
     return int(value)
+
+
+def require_named_dims(da: xr.DataArray, name: str = "data", **keywords: str | Sequence[str]) -> None:
+    """Raise ``ValueError`` for every dim a keyword names that ``da`` lacks, naming the keyword that
+    fixes it (``keywords`` maps each argument, e.g. ``trial_dims``, to the dim(s) it names)."""
+    missing = {kw: [d for d in ([v] if isinstance(v, str) else list(v)) if d not in da.dims]
+               for kw, v in keywords.items()}
+    missing = {kw: ds for kw, ds in missing.items() if ds}
+    if missing:
+        what = "; ".join(f"{', '.join(map(repr, ds))} (named by {kw}={keywords[kw]!r})" for kw, ds in missing.items())
+        raise ValueError(f"{name}: has dims {tuple(da.dims)}, missing {what}: pass the names your data uses, e.g. "
+                         + ", ".join(f"{kw}=..." for kw in missing))
+
+
+def as_dims(value: str | Sequence[str], name: str) -> list[str]:
+    """A dim argument as a list: a string names one dim (never split into letters)."""
+    if isinstance(value, str):
+        return [value]
+    out = list(value)
+    if not all(isinstance(d, str) for d in out):
+        raise TypeError(f"{name}: expected a dim name or a sequence of dim names, got {value!r}")
+    return out
+
+
+def is_collection(x: Any) -> bool:
+    """Whether ``x`` is a dict or a list/tuple of per-group arrays (not one nested numeric list)."""
+    if isinstance(x, Mapping):
+        return True
+    if isinstance(x, (list, tuple)) and len(x) > 0:
+        return all(isinstance(v, xr.DataArray) or hasattr(v, "shape") for v in x)
+    return False
+
+
+def collection_items(x: Any, name: str) -> list[tuple[Any, Any]]:
+    """``(label, value)`` pairs of a dict (its keys) or a list/tuple (labels 0, 1, ...)."""
+    items = list(x.items()) if isinstance(x, Mapping) else list(enumerate(x))
+    if not items:
+        raise ValueError(f"{name}: expected at least one group, got an empty {type(x).__name__}")
+    return items
+
+
+def drop_padding(trials: np.ndarray, name: str = "data") -> list[np.ndarray]:
+    """Per trial of (trials, time, features), the time steps that are not NaN padding.
+
+    A step whose features are all NaN is padding (unequal trial lengths stored in one array, as
+    rollouts of tasks of different lengths are); a step with only some features NaN is refused,
+    as are infinite values and trials that are all padding.
+    """
+    out = []
+    for i, trial in enumerate(trials):
+        nan = np.isnan(trial)
+        pad = nan.all(axis=-1)
+        if (nan & ~pad[:, None]).any():
+            raise ValueError(f"{name}: trial {i} has time steps with some features NaN: NaN is read as padding "
+                             f"only when every feature of a step is NaN")
+        keep = trial[~pad]
+        check_finite(keep, name)
+        if len(keep) == 0:
+            raise ValueError(f"{name}: trial {i} is all NaN padding")
+        out.append(keep)
+    return out
+
+
+def pad_trials(trials: Sequence[Any], name: str = "data") -> np.ndarray:
+    """Trials of unequal lengths, (time_i, features) each, as one (trials, time, features) array with
+    NaN padding at the end of the shorter ones (what :func:`drop_padding` removes)."""
+    arrs = [to_numpy(t, f"{name}[{i}]") for i, t in enumerate(trials)]
+    if not arrs:
+        raise ValueError(f"{name}: expected at least one trial, got none")
+    for i, a in enumerate(arrs):
+        if a.ndim != 2 or a.shape[-1] != arrs[0].shape[-1] or len(a) == 0:
+            raise ValueError(f"{name}[{i}]: expected a (time, features) array with {arrs[0].shape[-1]} features "
+                             f"like the first trial's, got shape {a.shape}")
+        check_finite(a, f"{name}[{i}]")
+    out = np.full((len(arrs), max(len(a) for a in arrs), arrs[0].shape[-1]), np.nan)
+    for i, a in enumerate(arrs):
+        out[i, :len(a)] = a
+    return out

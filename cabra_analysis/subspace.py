@@ -18,13 +18,23 @@ Example
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import xarray as xr
 
 from . import dims
-from ._checks import check_finite, check_int, require_dims, to_numpy
+from ._checks import (
+    as_dims,
+    check_finite,
+    check_int,
+    collection_items,
+    drop_padding,
+    is_collection,
+    pad_trials,
+    require_named_dims,
+    to_numpy,
+)
 from ._version import cabra_version
 
 __all__ = [
@@ -147,7 +157,7 @@ def overlap_np(P: np.ndarray, Q: np.ndarray) -> float | np.ndarray:
 
 def principal_subspaces(
     da: xr.DataArray, m: int, feature_dim: str = dims.UNIT,
-    sample_dims: Sequence[str] = (dims.CONDITION, dims.REPEAT, dims.TIME),
+    sample_dims: str | Sequence[str] = (dims.CONDITION, dims.REPEAT, dims.TIME),
     center: bool = True,
 ) -> xr.DataArray:
     """Top-``m`` principal axes of labelled data, broadcast over its other dims.
@@ -155,11 +165,12 @@ def principal_subspaces(
     Parameters
     ----------
     da : xarray.DataArray
-        Needs ``feature_dim`` and ``sample_dims`` (pooled as samples).
+        Needs ``feature_dim`` and ``sample_dims`` (pooled as samples). Samples whose features are
+        all NaN are padding (trials of unequal length) and are left out.
     m : int
         Number of components.
     feature_dim : str, default "unit"
-    sample_dims : sequence of str, default ("condition", "repeat", "time")
+    sample_dims : str or sequence of str, default ("condition", "repeat", "time")
     center : bool, default True
 
     Returns
@@ -175,14 +186,22 @@ def principal_subspaces(
     ('task', 'unit', 'pc')
     """
     if not isinstance(da, xr.DataArray):
-        raise TypeError(f"expected an xarray.DataArray, got {type(da).__name__}")
-    sample_dims = list(sample_dims)
-    require_dims(da, sample_dims + [feature_dim], "da")
+        raise TypeError(f"da: expected an xarray.DataArray, got {type(da).__name__} (subspace_overlap takes "
+                        f"arrays and dicts of them)")
+    sample_dims = as_dims(sample_dims, "sample_dims")
+    require_named_dims(da, "da", feature_dim=feature_dim, sample_dims=sample_dims)
+    padded = bool(np.isnan(da.values).any())
 
     def _pcs(x: np.ndarray) -> np.ndarray:
         n_s = len(sample_dims)
         flat = x.reshape(x.shape[: x.ndim - n_s - 1] + (-1, x.shape[-1]))
-        return principal_components_np(flat, m, center)
+        if not padded:
+            return principal_components_np(flat, m, center)
+        lead = flat.shape[:-2]
+        out = np.empty(lead + (flat.shape[-1], m))
+        for i in np.ndindex(lead):
+            out[i] = principal_components_np(_samples(flat[i], "da"), m, center)
+        return out
 
     out = xr.apply_ufunc(
         _pcs, da, input_core_dims=[sample_dims + [feature_dim]],
@@ -193,40 +212,97 @@ def principal_subspaces(
     return out
 
 
+def _samples(x: np.ndarray, name: str) -> np.ndarray:
+    """(samples, features) without the NaN padding rows (every feature NaN); partial NaN is refused."""
+    return np.concatenate(drop_padding(x[None], name))
+
+
+def _group_samples(value: Any, name: str, feature_dim: str, sample_dims: list[str]) -> np.ndarray:
+    """One group's pooled samples, (samples, features): from a DataArray (its ``sample_dims`` and
+    ``feature_dim``), an array of (samples, features) or (trials, time, features), or a list of
+    per-trial (time_i, features) arrays."""
+    if isinstance(value, xr.DataArray):
+        require_named_dims(value, name, feature_dim=feature_dim, sample_dims=sample_dims)
+        extra = [d for d in value.dims if d not in sample_dims and d != feature_dim]
+        if extra:
+            raise ValueError(f"{name}: has dims {extra} besides sample_dims={sample_dims} and "
+                             f"feature_dim={feature_dim!r}: add them to sample_dims, or select one group")
+        value = value.transpose(*sample_dims, feature_dim).values
+    elif isinstance(value, (list, tuple)):
+        value = pad_trials(value, name)
+    arr = to_numpy(value, name)
+    if arr.ndim not in (2, 3):
+        raise ValueError(f"{name}: expected a group of shape (samples, features) or (trials, time, features), "
+                         f"got shape {arr.shape}")
+    return _samples(arr.reshape(-1, arr.shape[-1]), name)
+
+
 def subspace_overlap(
-    da: xr.DataArray, m: int, dim: str = dims.TASK, feature_dim: str = dims.UNIT,
-    sample_dims: Sequence[str] = (dims.CONDITION, dims.REPEAT, dims.TIME),
+    data: Any, m: int, dim: str = dims.TASK, feature_dim: str = dims.UNIT,
+    sample_dims: str | Sequence[str] = (dims.CONDITION, dims.REPEAT, dims.TIME),
     center: bool = True,
 ) -> xr.DataArray:
-    """Pairwise principal-subspace overlap over ``dim`` (task x task).
+    """Pairwise principal-subspace overlap between groups (task x task).
 
     Parameters
     ----------
-    da : xarray.DataArray
-        Activity with ``dim``, ``feature_dim`` and ``sample_dims``.
+    data : DataArray, array, or dict / list of per-group arrays
+        * a DataArray with ``dim``, ``feature_dim`` and ``sample_dims`` (name yours with those
+          keywords); samples whose features are all NaN are padding and are left out;
+        * a numpy array or torch tensor of shape (groups, samples, features) or
+          (groups, trials, time, features);
+        * a dict (labels: its keys) or list (labels 0, 1, ...) of per-group data: DataArrays with
+          ``sample_dims`` and ``feature_dim``, arrays of shape (samples, features) or (trials, time,
+          features), or lists of per-trial (time_i, features) arrays; sample counts free to differ.
     m : int
-        Components per task (paper: 12 teacher, 25 student).
+        Components per group (paper: 12 teacher, 25 student).
     dim : str, default "task"
-        The pairwise axis.
+        The pairwise axis (for dict, list and array input, the name the result gives it).
     feature_dim, sample_dims, center
         As in :func:`principal_subspaces`.
 
     Returns
     -------
     xarray.DataArray
-        dims (..., dim, dim + "_other"), symmetric, ones on the diagonal.
+        dims (..., dim, dim + "_other"), symmetric, ones on the diagonal; attrs ``chance`` = m / features.
 
-    Example
-    -------
+    Examples
+    --------
     >>> from cabra_analysis.rollouts import synthetic_rollouts
     >>> ds = synthetic_rollouts(n_tasks=3, n_time=20)
     >>> ov = subspace_overlap(ds["hidden"], m=2)
     >>> ov.dims, round(float(ov[0, 0]), 6)
     (('task', 'task_other'), 1.0)
+    >>> rng = np.random.default_rng(0)                  # your own states: (trials, time, units) per condition
+    >>> mine = {"left": rng.standard_normal((12, 50, 8)), "right": rng.standard_normal((7, 50, 8))}
+    >>> subspace_overlap(mine, m=2, dim="condition").dims
+    ('condition', 'condition_other')
     """
-    require_dims(da, [dim], "da")
-    P = principal_subspaces(da, m, feature_dim, sample_dims, center)
+    m = check_int(m, "m")
+    sample_dims = as_dims(sample_dims, "sample_dims")
     other = dims.other(dim)
+    attrs = dict(method="principal_subspace_overlap", m=int(m), center=int(center), feature_dim=feature_dim,
+                 sample_dims=",".join(sample_dims))
+    if not isinstance(data, xr.DataArray) and not is_collection(data):
+        arr = to_numpy(data, "data")
+        if arr.ndim not in (3, 4):
+            raise ValueError(f"data: expected an array of shape (groups, samples, features) or (groups, trials, "
+                             f"time, features), got shape {arr.shape}; for one group pass a dict or a list of groups")
+        data = list(arr)
+    if is_collection(data):
+        items = collection_items(data, "data")
+        samples = [_group_samples(v, f"data[{k!r}]", feature_dim, sample_dims) for k, v in items]
+        widths = {s.shape[-1] for s in samples}
+        if len(widths) > 1:
+            raise ValueError(f"data: every group needs the same number of features, got {sorted(widths)}")
+        P = np.stack([principal_components_np(s, m, center) for s in samples])  # (groups, features, m)
+        labels = [k for k, _ in items]
+        ov = xr.DataArray(overlap_np(P[:, None], P[None, :]), dims=(dim, other),
+                          coords={dim: labels, other: labels}, name="subspace_overlap")
+        ov.attrs = dict(attrs, chance=m / samples[0].shape[-1], cabra_version=cabra_version())
+        return ov
+    require_named_dims(data, "data", dim=dim)
+    P = principal_subspaces(data, m, feature_dim, sample_dims, center)
     Q = P.rename({dim: other})
     ov = xr.apply_ufunc(
         lambda p, q: overlap_np(p[..., :, None, :, :], q[..., None, :, :, :]),
@@ -234,9 +310,7 @@ def subspace_overlap(
         output_core_dims=[[dim, other]],
     )
     ov.name = "subspace_overlap"
-    ov.attrs = dict(method="principal_subspace_overlap", m=int(m), center=int(center),
-                    feature_dim=feature_dim, sample_dims=",".join(sample_dims),
-                    chance=m / da.sizes[feature_dim], cabra_version=cabra_version())
+    ov.attrs = dict(attrs, chance=m / data.sizes[feature_dim], cabra_version=cabra_version())
     return ov
 
 

@@ -90,7 +90,7 @@ def test_bad_input_messages():
     with pytest.raises(ValueError, match="threshold"):
         rank.effective_rank_np(np.eye(3), threshold=1.5)
     da = xr.DataArray(np.zeros((3, 4)), dims=("time", "unit"))
-    with pytest.raises(ValueError, match=r"missing \['condition', 'repeat'\]"):
+    with pytest.raises(ValueError, match=r"missing 'condition', 'repeat' \(named by trial_dims=.*e\.g\. trial_dims="):
         rank.effective_rank(da)
 
 
