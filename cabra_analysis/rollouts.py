@@ -34,6 +34,11 @@ Attributes (provenance, all required): ``model`` (e.g. "teacher", "student"),
 ``checkpoint_hash`` (sha256 of the weights, or "none"), ``seed`` (int), ``cabra_version``,
 ``dt`` (s per step).
 
+Every variable and coordinate carries CF-style ``long_name`` and ``units`` (``"1"`` for
+dimensionless; :data:`DESCRIPTIONS`, set by :func:`describe`). netCDF attributes cannot hold
+booleans or ``None``: :func:`save_rollouts` writes such values as JSON text and lists their names in
+the attribute ``cabra_json_attrs``, and :func:`load_rollouts` gives them back as they were.
+
 Example
 -------
 >>> from cabra_analysis import rollouts
@@ -46,6 +51,7 @@ True
 
 from __future__ import annotations
 
+import json
 from os import PathLike
 from typing import Iterable
 
@@ -54,12 +60,15 @@ import xarray as xr
 
 from . import dims
 from ._version import cabra_version
+from .files import atomic_output
 
 __all__ = [
     "LEADING_DIMS",
     "VARIABLES",
     "REQUIRED_VARIABLES",
     "REQUIRED_ATTRS",
+    "DESCRIPTIONS",
+    "describe",
     "validate_rollouts",
     "save_rollouts",
     "load_rollouts",
@@ -79,6 +88,31 @@ VARIABLES = {
 }
 REQUIRED_VARIABLES = ("hidden", "hand", "target", "excitation")
 REQUIRED_ATTRS = ("model", "checkpoint_hash", "seed", "cabra_version", "dt")
+#: CF-style ``(long_name, units)`` of the variables and coordinates rollouts carry ("1": dimensionless)
+DESCRIPTIONS = {
+    "hidden": ("hidden state of the network's core (the perturbed state the readout reads, for the student)", "1"),
+    "core": ("LSTM core state before the adapters", "1"),
+    "delta": ("active adapter perturbation", "1"),
+    "perturbation": ("adapter perturbation of the core state", "1"),
+    "hand": ("fingertip position", "m"),
+    "teacher_hand": ("teacher's fingertip position", "m"),
+    "target": ("target position", "m"),
+    "excitation": ("muscle excitation", "1"),
+    "teacher_excitation": ("teacher's muscle excitation", "1"),
+    "inputs": ("network inputs", "1"),
+    "cues": ("task cue inputs", "1"),
+    "codes": ("weight of each code at each step", "1"),
+    "boundary": ("segment boundary probability", "1"),
+    "sigma": ("cumulative boundary: weight of the second segment", "1"),
+    "segment_codes": ("code of each segment", "1"),
+    "code_probs": ("code probabilities of each segment", "1"),
+    "boundary_step": ("step of the segment boundary", "1"),
+    "task_probs": ("encoder's task probabilities", "1"),
+    "time": ("time from trial start", "s"),
+    "direction": ("reach direction", "rad"),
+    "epoch": ("task epoch", "1"),
+}
+JSON_ATTRS = "cabra_json_attrs"  # names of the attrs stored as JSON text (booleans, None)
 MUSCLES = ("pectoralis", "deltoid", "brachioradialis", "triceps_lateral", "biceps", "triceps_long")
 
 
@@ -165,7 +199,52 @@ def save_rollouts(ds: xr.Dataset, path: str | PathLike, complevel: int = 4) -> N
         for name, var in ds.data_vars.items()
         if np.issubdtype(var.dtype, np.number)
     }
-    ds.to_netcdf(path, engine="h5netcdf", encoding=encoding)
+    with atomic_output(path) as tmp:  # a failed write leaves the old file, not a shell
+        encode_attrs(ds).to_netcdf(tmp, engine="h5netcdf", encoding=encoding)
+
+
+def describe(ds: xr.Dataset) -> xr.Dataset:
+    """Give every variable and coordinate of ``ds`` that :data:`DESCRIPTIONS` knows its ``long_name``
+    and ``units``, where it has none; in place, and returned."""
+    for name in list(ds.variables):
+        if name in DESCRIPTIONS:
+            long_name, units = DESCRIPTIONS[name]
+            ds[name].attrs.setdefault("long_name", long_name)
+            ds[name].attrs.setdefault("units", units)
+    return ds
+
+
+def _encode(attrs: dict) -> dict:
+    json_keys = [k for k, v in attrs.items() if isinstance(v, (bool, np.bool_)) or v is None]
+    if JSON_ATTRS in attrs:
+        raise ValueError(f"attribute name {JSON_ATTRS!r} is reserved (it lists the attrs stored as JSON)")
+    out = {k: (json.dumps(v if v is None else bool(v)) if k in json_keys else v) for k, v in attrs.items()}
+    if json_keys:
+        out[JSON_ATTRS] = ",".join(json_keys)
+    return out
+
+
+def _decode(attrs: dict) -> dict:
+    keys = [k for k in str(attrs.get(JSON_ATTRS, "")).split(",") if k]
+    return {k: (json.loads(v) if k in keys else v) for k, v in attrs.items() if k != JSON_ATTRS}
+
+
+def encode_attrs(ds: xr.Dataset) -> xr.Dataset:
+    """A shallow copy of ``ds`` whose booleans and ``None`` in attrs (its own and its variables') are JSON
+    text that netCDF can store, their names listed in ``cabra_json_attrs`` (:func:`decode_attrs`)."""
+    out = ds.copy()
+    out.attrs = _encode(ds.attrs)
+    for name in out.variables:
+        out[name].attrs = _encode(ds[name].attrs)
+    return out
+
+
+def decode_attrs(ds: xr.Dataset) -> xr.Dataset:
+    """Undo :func:`encode_attrs`, in place; returned."""
+    ds.attrs = _decode(ds.attrs)
+    for name in ds.variables:
+        ds[name].attrs = _decode(ds[name].attrs)
+    return ds
 
 
 def load_rollouts(path: str | PathLike, required: Iterable[str] = REQUIRED_VARIABLES) -> xr.Dataset:
@@ -191,7 +270,7 @@ def load_rollouts(path: str | PathLike, required: Iterable[str] = REQUIRED_VARIA
     >>> load_rollouts(path).attrs["model"]
     'synthetic'
     """
-    ds = xr.load_dataset(path, engine="h5netcdf")
+    ds = decode_attrs(xr.load_dataset(path, engine="h5netcdf"))
     return validate_rollouts(ds, required=required)
 
 
@@ -304,6 +383,4 @@ def synthetic_rollouts(
         attrs=dict(model="synthetic", checkpoint_hash="none", seed=int(seed),
                    cabra_version=cabra_version(), dt=float(dt)),
     )
-    ds[dims.TIME].attrs["units"] = "s"
-    ds["direction"].attrs["units"] = "rad"
-    return ds
+    return describe(ds)

@@ -54,3 +54,41 @@ def test_validate_names_wrong_dims_and_attrs():
         rollouts.validate_rollouts(no_attr)
     with pytest.raises(TypeError, match="expected an xarray.Dataset"):
         rollouts.validate_rollouts(ds["hidden"])
+
+
+def test_every_variable_and_coordinate_has_a_long_name_and_units():
+    ds = rollouts.synthetic_rollouts(n_tasks=1, n_conditions=2, n_repeats=1, n_time=5)
+    described = [n for n in ds.variables if n in rollouts.DESCRIPTIONS]
+    assert {"hidden", "hand", "target", "excitation", "time", "direction"} <= set(described)
+    for name in described:
+        assert ds[name].attrs["long_name"] and ds[name].attrs["units"], name
+    assert ds["hand"].attrs["units"] == "m" and ds["time"].attrs["units"] == "s"
+
+
+def test_booleans_and_none_in_attrs_survive_a_netcdf_round_trip(tmp_path):
+    ds = rollouts.synthetic_rollouts(n_tasks=1, n_conditions=2, n_repeats=1, n_time=5)
+    ds.attrs.update(noise=True, hard=False, note=None, n=3)
+    ds["hidden"].attrs["centred"] = False
+    rollouts.save_rollouts(ds, tmp_path / "r.nc")
+    back = rollouts.load_rollouts(tmp_path / "r.nc")
+    for key in ("noise", "hard", "note"):
+        assert back.attrs[key] is ds.attrs[key], key
+    assert back.attrs["n"] == 3  # numbers come back as numpy scalars, as netCDF stores them
+    assert back["hidden"].attrs["centred"] is False and "cabra_json_attrs" not in back.attrs
+    assert "noise" not in ds.attrs.get("cabra_json_attrs", "")  # the caller's dataset is not changed
+
+
+def test_a_failed_save_leaves_the_old_file_whole(tmp_path, monkeypatch):
+    path = tmp_path / "r.nc"
+    ds = rollouts.synthetic_rollouts(n_tasks=1, n_conditions=2, n_repeats=1, n_time=5)
+    rollouts.save_rollouts(ds, path)
+    before = path.read_bytes()
+
+    def disk_full(self, tmp, **kwargs):
+        open(tmp, "wb").write(b"CDF partial")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(xr.Dataset, "to_netcdf", disk_full)
+    with pytest.raises(OSError, match="No space left"):
+        rollouts.save_rollouts(ds, path)
+    assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["r.nc"]

@@ -85,7 +85,7 @@ def teacher_rollouts(teacher: Teacher, tasks: Sequence[str], *, directions: Sequ
     """
     import xarray as xr
 
-    from cabra_analysis.rollouts import validate_rollouts
+    from cabra_analysis.rollouts import describe, validate_rollouts
 
     phis = np.asarray(direction_grid("test") if directions is None else directions, dtype=np.float64)
     per_task = []
@@ -133,7 +133,7 @@ def teacher_rollouts(teacher: Teacher, tasks: Sequence[str], *, directions: Sequ
                "time_convention": "sample 0 is the reset; sample t+1 follows step t, whose inputs and "
                                   "excitation are stored at t+1"},
     )
-    return validate_rollouts(ds)
+    return validate_rollouts(describe(ds))
 
 
 @torch.no_grad()
@@ -239,7 +239,7 @@ def student_rollouts_from_demonstrations(student: Student, demos: Mapping, *, re
     """
     import xarray as xr
 
-    from cabra_analysis.rollouts import validate_rollouts
+    from cabra_analysis.rollouts import describe, validate_rollouts
 
     if not isinstance(student, Student):
         raise TypeError(f"student: expected a cabra_models.networks.student.Student, got {type(student).__name__}")
@@ -349,9 +349,7 @@ def student_rollouts_from_demonstrations(student: Student, demos: Mapping, *, re
                "delta": "h~_t - h_t (perturb) or h~_t - h~_{t-1} (accumulate): the active adapter perturbation",
                "codes": "per step: each code's weight (1 - sigma_t) z_0 + sigma_t z_1 (one-hot under argmax codes)"},
     )
-    ds["time"].attrs["units"] = "s"
-    ds["direction"].attrs["units"] = "rad"
-    return validate_rollouts(ds)
+    return validate_rollouts(describe(ds))
 
 
 @torch.no_grad()

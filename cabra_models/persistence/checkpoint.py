@@ -13,14 +13,13 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
 from safetensors.torch import load_file, save_file
 
+from cabra_analysis.files import atomic_write_bytes, sha256_file
 from cabra_models import __version__
 
 __all__ = ["CheckpointError", "atomic_write_bytes", "atomic_write_json", "load_checkpoint", "load_shipped",
@@ -33,12 +32,7 @@ class CheckpointError(RuntimeError):
     """A checkpoint or shipped model that is missing, truncated, corrupted or of the wrong kind."""
 
 
-def sha256(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+sha256 = sha256_file  # the manifests' checksum of a file
 
 
 def weights_hash(model: torch.nn.Module) -> str:
@@ -63,26 +57,8 @@ def weights_hash(model: torch.nn.Module) -> str:
 
 
 def atomic_write_json(path: str | Path, obj: Any) -> None:
-    """Write ``obj`` as indented JSON, atomically (see :func:`atomic_write_bytes`)."""
+    """Write ``obj`` as indented JSON, atomically (:func:`cabra_analysis.files.atomic_write_bytes`)."""
     atomic_write_bytes(path, (json.dumps(obj, indent=2) + "\n").encode())
-
-
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that a reader sees either the old file or the whole new one."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; these are ordinary data files
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def save_checkpoint(path: str | Path, *, kind: str, config: Any, model: torch.nn.Module,

@@ -1,0 +1,72 @@
+"""Writing files so that nothing is lost on a fault: every output of cabra goes through here.
+
+A file is written to a temporary name beside its destination, flushed to disk, and renamed over
+the destination only once it is whole (``os.replace`` is atomic on POSIX and Windows). A reader
+therefore sees either the old file or the whole new one, never a partial one, whether the writer
+is killed, runs out of disk or raises; a failed write leaves the old file as it was and no
+temporary behind.
+
+Example
+-------
+>>> import pathlib, tempfile
+>>> path = pathlib.Path(tempfile.mkdtemp()) / "numbers.txt"
+>>> atomic_write_bytes(path, b"0.0053\\n")
+>>> try:
+...     with atomic_output(path) as tmp:
+...         _ = tmp.write_bytes(b"half a fi")
+...         raise OSError("disk full")
+... except OSError:
+...     pass
+>>> path.read_bytes(), sorted(p.name for p in path.parent.iterdir())
+(b'0.0053\\n', ['numbers.txt'])
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterator
+
+__all__ = ["atomic_output", "atomic_write_bytes", "sha256_file"]
+
+
+@contextlib.contextmanager
+def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
+    """A temporary path to write ``path``'s new content to; on a clean exit it replaces ``path``.
+
+    The temporary file sits in ``path``'s folder (created if needed), so the final rename never
+    crosses file systems. Whatever writes it (h5netcdf, matplotlib, numpy, plain ``open``) may
+    create it anew. On an exception the temporary file is removed and ``path`` is untouched.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        yield tmp
+        with open(tmp, "rb+") as f:  # whoever wrote it may not have synced it
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; these are ordinary data files
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` so that a reader sees either the old file or the whole new one."""
+    with atomic_output(path) as tmp:
+        tmp.write_bytes(data)
+
+
+def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
+    """SHA-256 of a file's bytes, hex (read in chunks)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(chunk), b""):
+            h.update(block)
+    return h.hexdigest()
