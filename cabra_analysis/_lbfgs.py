@@ -218,7 +218,7 @@ def _cayley(v, upper, lower, n):
 def lbfgs(At, B, indptr, indices, data, upper, lower, max_iter, memory, gtol, ftol, tol, window,
           C):
     """L-BFGS on ``phi(C) = ||C^T A C - B||^2 / 2`` from ``At = C^T A C``; see
-    :func:`cabra_analysis.dsa._lbfgs_orthogonal`. ``B`` in real Schur form.
+    :func:`cabra_analysis.dsa.procrustes._lbfgs_orthogonal`. ``B`` in real Schur form.
 
     ``C``: the start's orthogonal matrix, carried along (``C <- C R`` for each accepted
     Cayley step ``R``, one more r x r product per iteration), or a ``(0, 0)`` array to carry

@@ -9,6 +9,7 @@ import xarray as xr
 from scipy.optimize import linear_sum_assignment
 
 from cabra_analysis import dims, dsa, rollouts
+from cabra_analysis.dsa import procrustes, scores
 
 SEEDS = [0, 1, 2]
 
@@ -293,7 +294,7 @@ def test_schur_preconditioner_inverts_gauss_newton_on_block_diagonal_forms(seed)
     over pairs of Schur blocks, and the preconditioner is its exact (regularised) inverse."""
     T = block_diagonal_schur(np.random.default_rng(seed), n_pairs=3, n_real=3)
     n = T.shape[0]
-    pc = dsa._SchurPreconditioner(T)
+    pc = procrustes._SchurPreconditioner(T)
     k = pc.rows.size
     assert k == n * (n - 1) // 2 and (pc.rows < pc.cols).all()
     assert len(set(zip(pc.rows.tolist(), pc.cols.tolist()))) == k  # each entry once
@@ -304,8 +305,8 @@ def test_schur_preconditioner_inverts_gauss_newton_on_block_diagonal_forms(seed)
         J[:, c] = (T @ W - W @ T).ravel()
     H = J.T @ J
     iu = np.triu_indices(n, 1)
-    reg = 1e-3 * dsa._gn_diagonal(T)[iu].mean()
-    assert np.allclose(np.diag(H), dsa._gn_diagonal(T)[pc.rows, pc.cols])
+    reg = 1e-3 * procrustes._gn_diagonal(T)[iu].mean()
+    assert np.allclose(np.diag(H), procrustes._gn_diagonal(T)[pc.rows, pc.cols])
     P = np.column_stack([pc(e) for e in np.eye(k)])
     assert np.allclose(P @ (H + reg * np.eye(k)), np.eye(k), atol=1e-10)
 
@@ -333,7 +334,7 @@ def test_matching_start_is_exact_for_normal_operators():
     for det in (1, -1):
         P = random_orthogonal(rng, n, det)
         A = P @ B @ P.T
-        C = dsa._matching_starts(A, B)[1]  # z = 1: exact for normal operators
+        C = procrustes._matching_starts(A, B)[1]  # z = 1: exact for normal operators
         assert np.allclose(C @ C.T, np.eye(n), atol=1e-10)
         assert np.linalg.norm(A - C @ B @ C.T) < 1e-8
 
@@ -417,17 +418,17 @@ def test_lbfgs_kernel_moves_along_the_orbit_and_lowers_the_loss(seed):
     A = rng.standard_normal((n, n)) / n
     B = rng.standard_normal((n, n)) / n
     T, Z = scipy.linalg.schur(B, output="real")
-    pc = dsa._SchurPreconditioner(T)
+    pc = procrustes._SchurPreconditioner(T)
     C = random_orthogonal(rng, n, 1)
     At0 = C.T @ A @ C
-    At, phi, it = dsa._lbfgs_orthogonal(At0, T, pc, 50)
+    At, phi, it = procrustes._lbfgs_orthogonal(At0, T, pc, 50)
     assert 1 <= it <= 50
     assert phi == pytest.approx(0.5 * np.linalg.norm(At - T) ** 2, rel=1e-12)
     assert phi <= 0.5 * np.linalg.norm(At0 - T) ** 2
     np.testing.assert_allclose(np.linalg.svd(At, compute_uv=False),
                                np.linalg.svd(A, compute_uv=False), atol=1e-12)
     with pytest.raises(ValueError, match="upper Hessenberg"):
-        dsa._lbfgs_orthogonal(At0, B, pc, 5)
+        procrustes._lbfgs_orthogonal(At0, B, pc, 5)
 
 
 def test_compare_threads_rectangular_and_wasserstein():
@@ -550,7 +551,7 @@ def test_wasserstein_unequal_sizes_both_conventions_match_dsa_metric():
     ea, eb = rng.standard_normal(2) + 1j * rng.standard_normal(2), rng.standard_normal(4) + 0j
     cost = np.abs(np.repeat(ea, 2)[:, None] - eb[None, :]) ** 2
     i, j = linear_sum_assignment(cost)
-    assert dsa._wasserstein_eigs(ea, eb, "none") == pytest.approx(cost[i, j].sum() / 4, abs=1e-12)
+    assert scores._wasserstein_eigs(ea, eb, "none") == pytest.approx(cost[i, j].sum() / 4, abs=1e-12)
     with pytest.raises(ValueError, match="wasserstein_padding"):
         dsa.operator_distance(A, B, "wasserstein", wasserstein_padding="mean")
 
