@@ -5,6 +5,7 @@ from __future__ import annotations
 import shutil
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -22,7 +23,8 @@ def _tool(name: str) -> str:
 def test_imports_point_down_the_layers():
     run = subprocess.run([_tool("lint-imports"), "--no-cache"], cwd=ROOT, capture_output=True, text=True)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-2000:]
-    assert "BROKEN" not in run.stdout and run.stdout.count("KEPT") == 3
+    contracts = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]["contracts"]
+    assert "BROKEN" not in run.stdout and run.stdout.count("KEPT") == len(contracts)
 
 
 def test_ruff_finds_nothing():
@@ -42,8 +44,6 @@ def test_a_module_may_not_import_upwards(tmp_path):
 
 
 def test_the_packages_share_one_version_from_pyproject():
-    import tomllib
-
     import cabra_analysis
     import cabra_models
 

@@ -83,11 +83,49 @@ def test_cli_sweep_refuses_unknown_recipes_and_prints_the_ablation_table(tmp_pat
 def test_the_ablation_table_marks_transfers_of_other_weights_stale(monkeypatch, capsys):
     from cabra_models.cli import main
 
-    monkeypatch.setattr("cabra_models.cli.sweeps.weights_hash", lambda model: "re-shipped")
+    monkeypatch.setattr("cabra_models.release.ablation_report.weights_hash", lambda model: "re-shipped")
     assert main(["-q", "ablations"]) == 0
     out = capsys.readouterr().out
     assert "0.0074" not in out and "stale: no-diayn's transfer runs" in out
     assert out.splitlines()[1].split()[-2:] == ["stale", "stale"]
+
+
+def test_the_ablation_table_holds_the_shipped_evaluations_and_soft_transfers(tmp_path):
+    """The report's numbers are the shipped ones: each student's config.json evaluation, and the seed
+    mean of the soft policy's final hand L1 in the shipped transfer results (its student as the
+    headline); a results file that is not there leaves its networks out."""
+    from cabra_models.experiments.transfer import TRANSFER_FILE, load_transfer, summarise
+    from cabra_models.persistence.zoo import STUDENT_DIR, ablation_names, shipped_info
+    from cabra_models.release.ablation_report import HEADLINE, ablation_table
+
+    table = ablation_table(ablations=tmp_path / "none.nc")
+    assert list(table.evaluation) == [HEADLINE, *ablation_names()]
+    assert table.evaluation[HEADLINE] == shipped_info(STUDENT_DIR)["evaluation"]
+    shipped = summarise(load_transfer(TRANSFER_FILE))
+    assert set(table.transfer) == {HEADLINE, "teacher"} and not table.stale
+    for target in ("two_petal", "butterfly"):
+        final = shipped[target, "soft"]["final"]
+        assert table.transfer[HEADLINE][target] == final["student"][0]
+        assert table.transfer["teacher"][target] == final["teacher"][0]
+
+
+def test_the_ablation_report_marks_runs_stale_not_run_and_ablations_not_shipped():
+    from cabra_models.plant.tasks import FULL_TASKS
+    from cabra_models.release.ablation_report import AblationTable, format_ablation_table
+
+    ev = {"tasks": {t: {"hand_l1": 0.01 * (k + 1)} for k, t in enumerate(FULL_TASKS)}, "mean": 0.03, "worst": 0.05}
+    table = AblationTable(evaluation={"a": ev, "b": ev}, transfer={"a": {"two_petal": 0.0123}, "b": {"butterfly": 0.5}},
+                          stale=frozenset({"b"}), floor={t: 0.02 * (k + 1) for k, t in enumerate(FULL_TASKS)},
+                          missing=("x", "y"))
+    lines = format_ablation_table(table).splitlines()
+    assert lines[0].split() == ["student", *FULL_TASKS, "mean", "worst", "two-petal", "butterfly"]
+    assert lines[1].split() == ["a", "0.0100", "0.0200", "0.0300", "0.0400", "0.0500", "0.0300", "0.0500",
+                                "0.0123", "-"]
+    assert lines[2].split()[-2:] == ["-", "stale"]  # a stale run shows no number
+    assert lines[3].split()[-2:] == ["0.0600", "0.1000"]  # the floor's mean and worst
+    assert not any(line.startswith("teacher") for line in lines)  # no teacher row without its runs
+    assert lines[-2].startswith("stale: b's transfer runs")
+    assert lines[-1] == "not shipped yet: x, y (python -m cabra_models sweep --recipes x y ...)"
 
 
 def worker_settings_job(config: dict, seed: int, folder) -> dict:

@@ -13,6 +13,7 @@ from cabra_models.experiments import transfer as tr
 from cabra_models.experiments.rollout import record_demonstrations
 from cabra_models.networks.student import Student, StudentConfig
 from cabra_models.networks.teacher import Teacher, TeacherConfig, hand_l1
+from cabra_models.persistence.checkpoint import weights_hash
 from cabra_models.plant.tasks import CUE_SLICE, make_batch, ood_batch
 from cabra_models.runtime import seeded
 
@@ -210,8 +211,6 @@ def standin(tmp_path_factory):
 def test_dataset_is_labelled_with_provenance(standin):
     import json
 
-    from cabra_models.persistence.checkpoint import weights_hash
-
     path, ds, nets = standin
     back = tr.load_transfer(path)
     assert back["loss"].dims == ("network", "target", "variant", "seed", "step")
@@ -362,10 +361,10 @@ def test_a_reshipped_network_is_refused_before_it_runs_and_replaced_with_replace
     assert cli.main(base + ["--targets", "two_petal"]) == 0
     assert cli.main(base + ["--append", "--targets", "butterfly"]) == 0
     torch.manual_seed(5)
-    reshipped = tr.Teacher(TeacherConfig(n_hidden=nets["teacher"].config.n_hidden))
+    reshipped = Teacher(TeacherConfig(n_hidden=nets["teacher"].config.n_hidden))
     monkeypatch.setattr("cabra_models.cli.transfer.teacher_from", lambda path: reshipped)
     ran = []
-    monkeypatch.setattr(tr, "run_transfer", lambda *a, **k: ran.append(1))
+    monkeypatch.setattr("cabra_models.cli.transfer.run_transfer", lambda *a, **k: ran.append(1))
     with pytest.raises(SystemExit):  # refused at the check, before any run
         cli.main(base + ["--append", "--targets", "two_petal"])
     assert not ran
@@ -373,7 +372,7 @@ def test_a_reshipped_network_is_refused_before_it_runs_and_replaced_with_replace
     monkeypatch.setattr("cabra_models.cli.transfer.teacher_from", lambda path: reshipped)
     assert cli.main(base + ["--append", "--replace", "--targets", "two_petal"]) == 0
     ds = tr.load_transfer(out)
-    assert ds.attrs["weights_hash_teacher"] == tr.weights_hash(reshipped)
+    assert ds.attrs["weights_hash_teacher"] == weights_hash(reshipped)
     assert ds.target.values.tolist() == ["two_petal"]  # the old weights' butterfly went with them
     with pytest.raises(SystemExit):
         cli.main(base + ["--replace", "--targets", "two_petal"])  # --replace needs --append

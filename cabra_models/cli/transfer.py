@@ -9,6 +9,7 @@ from pathlib import Path
 from cabra_models.cli.flags import add_config_flags, build_config, config_values
 from cabra_models.cli.models import student_from, teacher_from
 from cabra_models.experiments.transfer import (
+    TRANSFER_FILE,
     TransferConfig,
     drop_networks,
     load_transfer,
@@ -20,7 +21,7 @@ from cabra_models.experiments.transfer import (
     save_transfer,
     summarise,
 )
-from cabra_models.persistence.zoo import DATA_DIR, STUDENT_DIR, shipped_info
+from cabra_models.persistence.zoo import STUDENT_DIR, shipped_info
 from cabra_models.runtime import torch_settings
 
 __all__ = ["add_parsers", "COMMANDS"]
@@ -136,7 +137,7 @@ def _print_transfer(ds) -> None:
 
 def _run(parser, args, argv) -> int:
     if args.out is None:
-        args.out = DATA_DIR / "transfer" / "transfer.nc" if args.print_only else DEFAULT_OUT
+        args.out = TRANSFER_FILE if args.print_only else DEFAULT_OUT
     return run(parser, args, argv)
 
 
