@@ -4,6 +4,11 @@ Subpackages by role, imported on use (``from cabra_models.plant.arm import Arm``
 stays light. ``__version__`` is the installed distribution's (one source: ``pyproject.toml``).
 """
 from importlib.metadata import PackageNotFoundError, version
+from importlib.util import find_spec
+
+if find_spec("torch") is None:  # the analysis library installs without torch; the models need it
+    raise ImportError('cabra_models needs PyTorch, which is not installed: pip install "cabra[models]" '
+                      "(cabra_analysis runs without it)")
 
 try:
     __version__ = version("cabra")

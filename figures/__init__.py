@@ -26,5 +26,10 @@ Adding a figure
    to ``FIGURES`` in ``registry.py``.
 3. Add its tests to ``tests/test_figures.py`` (content, then that it draws).
 
-Nothing is imported here, so reading the registry stays cheap.
+Nothing heavy is imported here, so reading the registry stays cheap; a missing extra is named at once.
 """
+from importlib.util import find_spec
+
+_missing = [name for name in ("torch", "matplotlib", "seaborn") if find_spec(name) is None]
+if _missing:  # the analysis library installs without these; the figures need them
+    raise ImportError(f"the figures need {', '.join(_missing)}, not installed: pip install \"cabra[figures]\"")

@@ -1,9 +1,10 @@
 """The model zoo: the models shipped in ``data/`` and those in training checkpoints, loaded with
 their checksums verified. Load-only: :mod:`cabra_models.release.ship` writes the shipped folders.
 
-This module is the one place that knows where ``data/`` is (:data:`DATA_DIR`): the repository's
-``data/`` folder, or the folder the environment variable ``CABRA_DATA`` names (for an installed
-package, or a copy of the models elsewhere).
+This module is the one place that knows where ``data/`` is (:data:`DATA_DIR`): the folder the
+environment variable ``CABRA_DATA`` names (a copy of the models elsewhere) if it is set; else the
+repository's ``data/`` folder in a source checkout; else, in an installed package, the copy the wheel
+carries as ``cabra_models/shipped/``.
 
 A shipped model folder holds ``weights.safetensors``, ``config.json`` (the model config, the
 training schedule, the iteration and the held-out evaluation it shipped with), ``history.json``
@@ -34,9 +35,21 @@ __all__ = ["ABLATIONS_DIR", "DATA_DIR", "STUDENT_DIR", "TEACHER_DIR", "ablation_
            "load_student", "load_student_checkpoint", "load_student_seed", "load_student_snapshot", "load_teacher",
            "load_teacher_checkpoint", "shipped_info", "student_seeds", "student_snapshots"]
 
-#: the shipped models' folder: ``$CABRA_DATA`` if set, else the repository's ``data/``
-DATA_DIR = Path(os.environ["CABRA_DATA"]).resolve() if os.environ.get("CABRA_DATA") else \
-    Path(__file__).resolve().parents[2] / "data"
+
+
+def _data_dir() -> Path:
+    if os.environ.get("CABRA_DATA"):
+        return Path(os.environ["CABRA_DATA"]).resolve()
+    package = Path(__file__).resolve().parents[1]  # cabra_models/
+    checkout = package.parent / "data"
+    if (checkout / "teacher").is_dir():  # a source checkout (or an editable install of one)
+        return checkout
+    return package / "shipped"  # an installed wheel
+
+
+#: the shipped models' folder: ``$CABRA_DATA`` if set, else the checkout's ``data/``, else the
+#: installed package's ``cabra_models/shipped/``
+DATA_DIR = _data_dir()
 TEACHER_DIR = DATA_DIR / "teacher"
 STUDENT_DIR = DATA_DIR / "student"
 ABLATIONS_DIR = DATA_DIR / "ablations"  # one student per folder, loaded by name (load_ablation)

@@ -187,6 +187,7 @@ def run_sweep(jobs: Sequence[Job], root: str | Path, *, engine: str | None = "lo
     elif client is not None:
         _run_on(client, jobs, root, record)
     elif engine == "local":
+        _require_dask()
         import dask
         from distributed import Client, LocalCluster
 
@@ -198,6 +199,15 @@ def run_sweep(jobs: Sequence[Job], root: str | Path, *, engine: str | None = "lo
         raise ValueError(f'engine must be "local" or None, got {engine!r}')
     bar.close()
     return report
+
+
+def _require_dask() -> None:
+    """dask is the sweeps' optional extra: say how to install it rather than fail on an import."""
+    try:
+        importlib.import_module("distributed")
+    except ImportError as err:
+        raise ImportError('engine="local" runs on dask.distributed, which is not installed: '
+                          'pip install "cabra[sweeps]" (or run with engine=None, one job after another)') from err
 
 
 def _run_on(client, jobs: Sequence[Job], root: Path, record) -> None:
