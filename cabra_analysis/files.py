@@ -4,7 +4,8 @@ A file is written to a temporary name beside its destination, flushed to disk, a
 the destination only once it is whole (``os.replace`` is atomic on POSIX and Windows). A reader
 therefore sees either the old file or the whole new one, never a partial one, whether the writer
 is killed, runs out of disk or raises; a failed write leaves the old file as it was and no
-temporary behind.
+temporary behind. A writer killed outright (SIGKILL) cannot clean up: its temporary carries its
+process id, and the next write to the same file removes it once that process is gone.
 
 Example
 -------
@@ -27,6 +28,7 @@ import contextlib
 import hashlib
 import os
 import tempfile
+from glob import escape as glob_escape
 from pathlib import Path
 from typing import Iterator
 
@@ -43,7 +45,8 @@ def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    _remove_orphans(path)
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp")
     os.close(fd)
     tmp = Path(name)
     try:
@@ -55,6 +58,24 @@ def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def _remove_orphans(path: Path) -> None:
+    """Remove temporaries of ``path`` left by writers that died (their process no longer exists)."""
+    for tmp in path.parent.glob(f".{glob_escape(path.name)}.*.tmp"):
+        pid = tmp.name[len(path.name) + 2:].split(".", 1)[0]
+        if pid.isdigit() and not _alive(int(pid)):
+            tmp.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:

@@ -15,10 +15,14 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
+from cabra_analysis.files import atomic_output, atomic_write_bytes, sha256_file
 from cabra_models.persistence.zoo import DATA_DIR as SHIPPED_DATA_DIR
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "CACHE_DIR",
@@ -29,6 +33,8 @@ __all__ = [
     "REPO_ROOT",
     "cache_file",
     "cached_dataset",
+    "load_verified",
+    "save_verified",
     "shipped_manifests",
     "require",
 ]
@@ -36,8 +42,10 @@ __all__ = [
 PACKAGE_DIR = Path(__file__).resolve().parent
 REPO_ROOT = PACKAGE_DIR.parent
 DATA_DIR = SHIPPED_DATA_DIR  # shipped checkpoints, configs, histories (cabra_models.persistence.zoo owns the path)
-OUT_DIR = REPO_ROOT / "out" / "figures"  # rendered figures and the numbers report (git-ignored)
-CACHE_DIR = REPO_ROOT / ".cache" / "figures"  # what prepare() computes (git-ignored)
+#: where outputs go: the checkout's root, or for an installed package the working directory
+_OUT_ROOT = REPO_ROOT if (REPO_ROOT / "pyproject.toml").is_file() else Path.cwd()
+OUT_DIR = _OUT_ROOT / "out" / "figures"  # rendered figures and the numbers report (git-ignored)
+CACHE_DIR = _OUT_ROOT / ".cache" / "figures"  # what prepare() computes (git-ignored)
 PAPER_NUMBERS = PACKAGE_DIR / "paper_numbers.toml"  # the paper's headline values, with sections
 
 
@@ -129,7 +137,8 @@ def shipped_manifests(command: str, folders=("student", "teacher")) -> list[str]
 
 def cached_dataset(name: str, key: dict[str, Any], compute, cache_dir: Path | None = None, *,
                    refresh: bool = False, use_cache: bool = True):
-    """The xarray Dataset ``compute()`` returns, cached as netCDF in a file keyed by ``key``.
+    """The xarray Dataset ``compute()`` returns, cached as netCDF in a file keyed by ``key``
+    (verified on read, written atomically: :func:`load_verified`, :func:`save_verified`).
 
     Examples
     --------
@@ -143,10 +152,45 @@ def cached_dataset(name: str, key: dict[str, Any], compute, cache_dir: Path | No
     import xarray as xr
 
     path = cache_file(name, key, cache_dir, suffix=".nc")
-    if use_cache and not refresh and path.exists():
-        return xr.load_dataset(path, engine="h5netcdf")
+    if use_cache and not refresh:
+        data = load_verified(path, lambda p: xr.load_dataset(p, engine="h5netcdf"))
+        if data is not None:
+            return data
     data = compute()
     if use_cache:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        data.to_netcdf(path, engine="h5netcdf")
+        save_verified(path, lambda tmp: data.to_netcdf(tmp, engine="h5netcdf"))
     return data
+
+
+def _checksum_file(path: Path) -> Path:
+    return path.with_name(path.name + ".sha256")
+
+
+def save_verified(path: Path, save: Callable[[Path], Any]) -> None:
+    """Write a cache file through ``save(tmp)`` atomically, then its checksum beside it
+    (``<name>.sha256``), which :func:`load_verified` checks. A writer killed between the two leaves a
+    file without a matching checksum: it is recomputed, never read."""
+    path = Path(path)
+    _checksum_file(path).unlink(missing_ok=True)
+    with atomic_output(path) as tmp:
+        save(tmp)
+    atomic_write_bytes(_checksum_file(path), (sha256_file(path) + "\n").encode())
+
+
+def load_verified(path: Path, load: Callable[[Path], Any]) -> Any | None:
+    """``load(path)`` if the cache file exists, matches its checksum and loads; else ``None`` (the caller
+    recomputes), with a log line saying why when a file was there."""
+    path = Path(path)
+    if not path.exists():
+        return None
+    check = _checksum_file(path)
+    want = check.read_text().strip() if check.exists() else None
+    if want is None or want != sha256_file(path):
+        log.warning("cache %s %s: recomputing it", path, "has no checksum" if want is None else
+                    "does not match its checksum (damaged)")
+        return None
+    try:
+        return load(path)
+    except Exception as err:  # a file that hashes right but does not load: an older format
+        log.warning("cache %s cannot be read (%s): recomputing it", path, err)
+        return None
