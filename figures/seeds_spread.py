@@ -184,12 +184,7 @@ def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False) -> xr.Dat
 # ---------------------------------------------------------------- panels
 
 def panel_number(ax: Axes, data: xr.Dataset, headline: Headline, paper: float | None) -> None:
-    """One number: seeds as dots (the shipped one black), mean +- sd, paper dashed, teacher dotted.
-
-    Examples
-    --------
-    >>> fig = Figure(); panel_number(fig.add_subplot(), _example(), HEADLINES[0], 0.01)
-    """
+    """One number: seeds as dots (the shipped one black), mean +- sd, paper dashed, teacher dotted."""
     v = data["value"].sel(number=headline.id)
     seeds = [int(s) for s in data["seed"].values]
     ok = ~np.isnan(v.values)
@@ -216,13 +211,7 @@ def panel_number(ax: Axes, data: xr.Dataset, headline: Headline, paper: float | 
 
 
 def draw(data: xr.Dataset) -> Figure:
-    """All headline numbers, one small panel each.
-
-    Examples
-    --------
-    >>> draw(_example()).get_size_inches().round(1).tolist()
-    [7.2, 4.8]
-    """
+    """All headline numbers, one small panel each (and a legend)."""
     paper = {p["id"]: p["value"] for p in load_paper_numbers()}
     cols = 6
     rows = math.ceil(len(HEADLINES) / cols)
@@ -243,14 +232,7 @@ def draw(data: xr.Dataset) -> Figure:
 
 
 def numbers(data: xr.Dataset) -> list[Number]:
-    """The spread over training seeds of each headline number (reported in that number's row).
-
-    Examples
-    --------
-    >>> s = numbers(_example())[0]
-    >>> s.spread_of, s.n
-    ('fig3_hand_l1_mean', 3)
-    """
+    """The spread over training seeds of each headline number (reported in that number's row)."""
     out = []
     for h in HEADLINES:
         v = data["value"].sel(number=h.id)
@@ -261,11 +243,3 @@ def numbers(data: xr.Dataset) -> list[Number]:
                                  note=f"training seeds {[s for s, _ in kept]}"))
     return out
 
-
-def _example() -> xr.Dataset:
-    """Three made-up seeds of every number (docs and tests)."""
-    ids = [h.id for h in HEADLINES] + [h.teacher_id for h in HEADLINES if h.teacher_id]
-    rng = np.random.default_rng(0)
-    value = 1 + 0.1 * rng.standard_normal((len(ids), 3))
-    return xr.Dataset({"value": (("number", "seed"), value)}, coords={"number": ids, "seed": [0, 1, 2]},
-                      attrs={"shipped_seed": 0})

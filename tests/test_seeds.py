@@ -10,6 +10,7 @@ import pytest
 from cabra_models.persistence.zoo import STUDENT_DIR, student_seeds
 from figures import seeds_spread
 from figures.numbers import Number, build_report, to_markdown
+from tests.stand_ins import seeds_values
 
 
 def _fake_seed(folder, seed):
@@ -91,12 +92,20 @@ def test_seed_values_gathers_each_seed_and_leaves_missing_transfer_nan(monkeypat
 
 
 def test_the_seeds_figure_draws_a_panel_per_headline():
-    data = seeds_spread._example()
+    from matplotlib.figure import Figure
+
+    data = seeds_values()
     fig = seeds_spread.draw(data)
     assert len(fig.axes) == len(seeds_spread.HEADLINES) + 1  # and the legend's
+    assert fig.get_size_inches().round(1).tolist() == [7.2, 4.8]
     nums = seeds_spread.numbers(data)
     assert [n.spread_of for n in nums] == [h.id for h in seeds_spread.HEADLINES]
     assert all(n.figure == "seeds" and n.n == 3 for n in nums)
+    ax = Figure().add_subplot()
+    seeds_spread.panel_number(ax, data, seeds_spread.HEADLINES[0], 0.01)
+    shipped = [line for line in ax.lines if line.get_marker() == "o" and line.get_color() == "k"]
+    assert len(shipped) == 1 and ax.get_title().endswith("(n=3)")  # seed 0 filled black; 3 seeds
+    assert any(line.get_linestyle() == "--" and line.get_ydata()[0] == 0.01 for line in ax.lines)  # the paper
 
 
 def test_fig4_seed_curves_are_the_histories():
