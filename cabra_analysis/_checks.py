@@ -80,7 +80,28 @@ def as_trials(x: Any, name: str = "data", time_dim: str = dims.TIME,
     if min(arr.shape) < 1:
         raise ValueError(f"{name}: expected a non-empty array, got shape {arr.shape}")
     check_finite(arr, name)
+    check_measurable(arr, name, what="its dynamics")
     return arr
+
+
+#: the largest magnitude whose squares, summed over up to 1e8 samples, stay finite in float64
+MAX_MAGNITUDE = 1e150
+
+
+def check_measurable(arr: np.ndarray, name: str = "data", what: str = "its principal subspace") -> None:
+    """Refuse finite data the metrics cannot measure, naming the input and the reason: values so large
+    that their squares overflow, or no variance at all (constant data, or values so small that their
+    squares underflow to 0)."""
+    if arr.size == 0:
+        return
+    big = float(np.abs(arr).max())
+    if big > MAX_MAGNITUDE:
+        raise ValueError(f"{name}: has values up to {big:.1e}, too large: their squares overflow (covariances become "
+                         f"inf); rescale the data (e.g. divide it by its standard deviation)")
+    flat = arr.reshape(-1, arr.shape[-1])
+    if not np.any(np.square(flat - flat.mean(axis=0))):
+        raise ValueError(f"{name}: has zero variance (constant data, or values so small that their squares "
+                         f"underflow): {what} is undefined")
 
 
 def require_dims(da: xr.DataArray, required: tuple[str, ...] | list[str], name: str = "data") -> None:

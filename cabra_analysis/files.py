@@ -30,9 +30,9 @@ import os
 import tempfile
 from glob import escape as glob_escape
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Callable, Iterator
 
-__all__ = ["atomic_output", "atomic_write_bytes", "sha256_file"]
+__all__ = ["atomic_output", "atomic_write_bytes", "checksum_matches", "sha256_file", "write_with_checksum"]
 
 
 @contextlib.contextmanager
@@ -91,3 +91,32 @@ def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
         for block in iter(lambda: f.read(chunk), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def checksum_file(path: str | os.PathLike) -> Path:
+    """Where :func:`write_with_checksum` keeps ``path``'s checksum: ``<name>.sha256`` beside it."""
+    path = Path(path)
+    return path.with_name(path.name + ".sha256")
+
+
+def write_with_checksum(path: str | os.PathLike, save: Callable[[Path], Any]) -> None:
+    """Write ``path`` through ``save(tmp)`` atomically, then its SHA-256 beside it (:func:`checksum_file`).
+
+    The checksum goes first out of the way and comes back last, so a writer killed in between
+    leaves a file without a matching checksum (refused or recomputed by the reader), never a
+    damaged file that passes.
+    """
+    path = Path(path)
+    checksum_file(path).unlink(missing_ok=True)
+    with atomic_output(path) as tmp:
+        save(tmp)
+    atomic_write_bytes(checksum_file(path), (sha256_file(path) + "\n").encode())
+
+
+def checksum_matches(path: str | os.PathLike) -> bool | None:
+    """Whether ``path`` matches the checksum beside it: ``True``, ``False`` (damaged or half-replaced),
+    or ``None`` when it has no checksum."""
+    check = checksum_file(path)
+    if not check.exists():
+        return None
+    return check.read_text().strip() == sha256_file(path)

@@ -29,9 +29,11 @@ import xarray as xr
 
 from . import dims
 from ._checks import (
+    MAX_MAGNITUDE,
     as_dims,
     check_finite,
     check_int,
+    check_measurable,
     collection_items,
     drop_padding,
     is_collection,
@@ -77,6 +79,8 @@ def effective_rank_np(X: np.ndarray, threshold: float = 0.95, center: bool = Tru
     if X.ndim < 2:
         raise ValueError(f"X: expected shape (..., samples, features), got shape {X.shape}")
     check_finite(X, "X")
+    if np.abs(X).max(initial=0) > MAX_MAGNITUDE:
+        check_measurable(X, "X", "the effective rank")
     if center:
         X = X - X.mean(axis=-2, keepdims=True)
     # squared singular values = eigenvalues of the smaller Gram matrix (BLAS-3, fast)
@@ -125,6 +129,8 @@ def bootstrap_effective_rank_np(
     n_trials, n_time, n_feat = X.shape[-3:]
     threshold = _check_threshold(threshold)
     check_finite(X, "X")
+    if np.abs(X).max(initial=0) > MAX_MAGNITUDE:
+        check_measurable(X, "X", "the effective rank")
     rng = np.random.default_rng(seed)
     draws = [rng.integers(0, n_trials, size=n_trials) for _ in range(n_boot)]
     lead = X.shape[:-3]
@@ -161,6 +167,8 @@ def _bootstrap_ragged(trials: list[np.ndarray], n_boot: int, seed: int | None, t
             raise ValueError(f"X[{i}]: expected a (time, features) array with {trials[0].shape[-1]} features, "
                              f"got shape {t.shape}")
         check_finite(t, f"X[{i}]")
+        if np.abs(t).max(initial=0) > MAX_MAGNITUDE:
+            check_measurable(t, f"X[{i}]", "the effective rank")
     n_trials, n_feat = len(trials), trials[0].shape[1]
     rng = np.random.default_rng(seed)
     draws = [rng.integers(0, n_trials, size=n_trials) for _ in range(n_boot)]

@@ -25,9 +25,11 @@ import xarray as xr
 
 from . import dims
 from ._checks import (
+    MAX_MAGNITUDE,
     as_dims,
     check_finite,
     check_int,
+    check_measurable,
     collection_items,
     drop_padding,
     is_collection,
@@ -75,6 +77,8 @@ def principal_components_np(X: np.ndarray, m: int, center: bool = True) -> np.nd
     if X.ndim < 2:
         raise ValueError(f"X: expected shape (..., samples, features), got shape {X.shape}")
     check_finite(X, "X")
+    if np.abs(X).max(initial=0) > MAX_MAGNITUDE:
+        check_measurable(X, "X")
     m = check_int(m, "m")
     if m > X.shape[-1]:
         raise ValueError(f"m={m} is larger than the number of features {X.shape[-1]}")

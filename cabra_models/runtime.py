@@ -22,12 +22,16 @@ True
 """
 from __future__ import annotations
 
+import dataclasses
+import math
+import types
+import typing
 from contextlib import contextmanager
-from typing import Iterator
+from typing import Any, Iterator
 
 import torch
 
-__all__ = ["rng_preserved", "seeded", "torch_settings"]
+__all__ = ["check_fields", "rng_preserved", "seeded", "torch_settings"]
 
 
 def _denormals_flushed() -> bool:
@@ -69,3 +73,73 @@ def rng_preserved() -> Iterator[None]:
     caller's global torch generator: its state is restored afterwards."""
     with torch.random.fork_rng(devices=[]):
         yield
+
+
+def check_fields(config: Any, positive: tuple[str, ...] = ()) -> None:
+    """Refuse a config dataclass whose fields do not hold what their annotations say.
+
+    Every field's value is checked against its annotation (``int``, ``float`` (an int is a float),
+    ``bool``, ``str``, ``X | None``, ``tuple[...]`` (a list is accepted, as JSON stores one),
+    ``dict[str, float]``); every number must be finite and non-negative (the configs hold sizes, rates,
+    weights, temperatures and seeds), and the fields named in ``positive`` strictly positive. The
+    messages name the class and the field, so a hand-edited ``config.json`` (``"256"``, ``"False"``,
+    ``null``, a negative temperature) fails on the field it broke.
+
+    Example
+    -------
+    >>> from dataclasses import dataclass
+    >>> @dataclass
+    ... class C:
+    ...     n: int = 3
+    ...     tau: float = 0.1
+    >>> check_fields(C(n="256"))
+    Traceback (most recent call last):
+    ...
+    TypeError: C.n: expected int, got '256' (str)
+    >>> check_fields(C(tau=-0.1), positive=("tau",))
+    Traceback (most recent call last):
+    ...
+    ValueError: C.tau: expected a number > 0, got -0.1
+    """
+    hints = typing.get_type_hints(type(config))
+    for f in dataclasses.fields(config):
+        value, want = getattr(config, f.name), hints.get(f.name)
+        where = f"{type(config).__name__}.{f.name}"
+        if want is not None and not _holds(value, want):
+            raise TypeError(f"{where}: expected {_type_name(want)}, got {value!r} ({type(value).__name__})")
+        for x in (value.values() if isinstance(value, dict) else value if isinstance(value, (list, tuple))
+                  else (value,)):
+            if isinstance(x, (int, float)) and not isinstance(x, bool):
+                if not math.isfinite(x) or x < 0 or (f.name in positive and x <= 0):
+                    raise ValueError(f"{where}: expected a number {'> 0' if f.name in positive else '>= 0'}, "
+                                     f"got {x!r}")
+
+
+def _holds(value: Any, want: Any) -> bool:
+    origin, args = typing.get_origin(want), typing.get_args(want)
+    if origin in (typing.Union, types.UnionType):
+        return any(_holds(value, a) for a in args)
+    if want is type(None):
+        return value is None
+    if want is bool:
+        return isinstance(value, bool)
+    if want is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if want is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if want is str:
+        return isinstance(value, str)
+    if origin is tuple:
+        if not isinstance(value, (tuple, list)):
+            return False
+        item = args[0] if len(args) == 2 and args[1] is Ellipsis else None
+        if item is not None:
+            return all(_holds(v, item) for v in value)
+        return len(args) == len(value) and all(_holds(v, a) for v, a in zip(value, args))
+    if origin is dict:
+        return isinstance(value, dict) and all(_holds(k, args[0]) and _holds(v, args[1]) for k, v in value.items())
+    return True  # an annotation this check does not know: left to the config's own checks
+
+
+def _type_name(want: Any) -> str:
+    return getattr(want, "__name__", None) if typing.get_origin(want) is None else str(want).replace("typing.", "")

@@ -72,7 +72,7 @@ from matplotlib.patches import Circle, FancyArrowPatch, FancyBboxPatch
 from cabra_models.networks import logiaco
 from figures import style
 from figures.numbers import Number
-from figures.paths import CACHE_DIR, cache_file
+from figures.paths import CACHE_DIR, cache_file, load_verified, save_verified
 
 __all__ = ["Fig1Config", "Fig1Data", "draw", "numbers", "panel_eigenvalues", "panel_readout",
            "panel_schematic", "prepare"]
@@ -142,8 +142,9 @@ class Fig1Data:
     def save(self, path: Path) -> None:
         """Write to ``.npz`` (no pickle)."""
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(path, config=json.dumps(asdict(self.config)), fft_bin=self.fft_bin,
-                 **{k: getattr(self, k) for k in self._arrays})
+        with open(path, "wb") as f:  # a file object: numpy adds no ".npz" to a temporary's name
+            np.savez(f, config=json.dumps(asdict(self.config)), fft_bin=self.fft_bin,
+                     **{k: getattr(self, k) for k in self._arrays})
 
     @classmethod
     def load(cls, path: Path) -> "Fig1Data":
@@ -245,12 +246,13 @@ def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False,
     4
     """
     path = cache_file(NAME, {**asdict(config), "version": CACHE_VERSION}, cache_dir)
-    if use_cache and not refresh and path.exists():
+    hit = load_verified(path, Fig1Data.load) if use_cache and not refresh else None
+    if hit is not None:
         log.debug("fig1: cache %s", path)
-        return Fig1Data.load(path)
+        return hit
     data = compute(config)
     if use_cache:
-        data.save(path)
+        save_verified(path, data.save)
     return data
 
 

@@ -230,6 +230,7 @@ def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False, config: F
     >>> int(d["iteration"][-1])
     6750
     """
+    from cabra_models.persistence.checkpoint import shipped_file
     from cabra_models.persistence.zoo import (
         STUDENT_DIR,
         TEACHER_DIR,
@@ -242,13 +243,14 @@ def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False, config: F
     )
 
     folder = Path(student_folder or STUDENT_DIR)
-    hist_path = require(folder / "history.json", INPUT_COMMAND)
+    require(folder / "history.json", INPUT_COMMAND)
     key = {**asdict(config), "version": CACHE_VERSION, "variants": [list(v[:2]) + [v[2]] for v in RANK_VARIANTS],
            "inputs": shipped_manifests(INPUT_COMMAND, (folder, "teacher"))}
 
     def build() -> xr.Dataset:
         snapshots = {it: load_student_snapshot(it, folder) for it in student_snapshots(folder)}
-        return compute(json.loads(hist_path.read_text()), load_student(folder), load_teacher(TEACHER_DIR),
+        history = json.loads(shipped_file(folder, "history.json").read_text())
+        return compute(history, load_student(folder), load_teacher(TEACHER_DIR),
                        shipped_info(folder)["train_config"], config, snapshots=snapshots)
 
     data = cached_dataset(NAME, key, build, cache_dir, refresh=refresh, use_cache=use_cache)
@@ -266,10 +268,12 @@ def with_seed_curves(data: xr.Dataset, seeds: dict[int, Path]) -> xr.Dataset:
     >>> d["seed_mean_l1"].dims, d.sizes["train_seed"]
     (('train_seed', 'iteration'), 0)
     """
+    from cabra_models.persistence.checkpoint import shipped_file
+
     its = data["iteration"].values
     curves = {"mean_l1": [], **{f"rank_{k}": [] for k in KINDS}}
     for folder in seeds.values():
-        h = _history_arrays(json.loads(Path(folder, "history.json").read_text()))
+        h = _history_arrays(json.loads(shipped_file(folder, "history.json").read_text()))
         at = {int(i): n for n, i in enumerate(h["iteration"])}
         for name, rows in curves.items():
             rows.append([h[name][at[int(i)]] if int(i) in at else np.nan for i in its])

@@ -43,6 +43,7 @@ import numpy as np
 import xarray as xr
 
 from cabra_analysis import dims
+from cabra_analysis.files import checksum_file, checksum_matches, write_with_checksum
 from figures.fig5_analysis import Fig5Config, dsa_matrix, inputs_key, offdiag_mean, rollouts, select_states
 from figures.paths import CACHE_DIR, DATA_DIR, require
 from figures.rollout_cache import NETWORKS, StaleInput, fingerprint, inputs_hash
@@ -98,9 +99,7 @@ def write_dsa_metric(path: Path, teacher: xr.Dataset, student: xr.Dataset,
         description="DSA (euclidean) between the five compound tasks of Figure 5, computed by "
                     "dsa-metric's DSA class on the same PCA-reduced movement-epoch states as our "
                     "exact solver; off-diagonal entries symmetric, diagonal 0"))
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    res.to_netcdf(path, engine="h5netcdf", mode="w")
+    write_with_checksum(Path(path), lambda tmp: res.to_netcdf(tmp, engine="h5netcdf", mode="w"))
     return res
 
 
@@ -131,6 +130,9 @@ def load_dsa_metric(path: Path, teacher: xr.Dataset, student: xr.Dataset,
     they differ in rank)
     """
     require(path, DSA_METRIC_COMMAND)
+    if checksum_matches(path) is False:
+        raise StaleInput(f"{path} does not match its checksum ({checksum_file(path).name}): the file is damaged "
+                         f"or was changed by hand; restore it, or recompute it with: {DSA_METRIC_COMMAND}")
     res = xr.load_dataset(path, engine="h5netcdf")
     key = inputs_key(teacher, student, config)
     want = inputs_hash(key)

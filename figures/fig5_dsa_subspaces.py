@@ -94,7 +94,7 @@ from figures.fig5_analysis import (
 )
 from figures.fig5_dsa_metric import DSA_METRIC_FILE, load_dsa_metric
 from figures.numbers import Number, load_paper_numbers
-from figures.paths import CACHE_DIR, cache_file
+from figures.paths import CACHE_DIR, cache_file, load_verified, save_verified
 from figures.rollout_cache import NETWORKS, fingerprint, inputs_hash, weights_key
 
 __all__ = ["SMALL", "Fig5Config", "Fig5Data", "attach_dsa_metric", "compute", "draw", "numbers", "panel_dsa",
@@ -262,13 +262,11 @@ def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False,
            "fingerprint": fingerprint(select_states(student, "student", config)).round(6).tolist(),
            "version": CACHE_VERSION}
     path = cache_file(NAME, key, cache_dir, ".nc")
-    if use_cache and not refresh and path.exists():
-        log.debug("fig5: cache %s", path)
-        data = Fig5Data.load(path)
-    else:
+    data = load_verified(path, Fig5Data.load) if use_cache and not refresh else None
+    if data is None:
         data = compute(teacher, student, config)
         if use_cache:
-            data.save(path)
+            save_verified(path, data.save)
     return attach_dsa_metric(data, dm, status)
 
 

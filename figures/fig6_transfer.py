@@ -62,7 +62,7 @@ from matplotlib.figure import Figure
 from cabra_models.plant.tasks import OOD_SEGMENT_STEPS
 from figures import style
 from figures.numbers import Number
-from figures.paths import CACHE_DIR, DATA_DIR, MissingInput, cache_file, require
+from figures.paths import CACHE_DIR, DATA_DIR, MissingInput, cache_file, load_verified, require, save_verified
 
 __all__ = ["TransferFigureData", "draw", "load_transfer_figure", "mixing_stats", "numbers", "panel_loss",
            "panel_path", "panel_policy", "panel_target", "prepare", "transfer_numbers"]
@@ -118,7 +118,8 @@ class TransferFigureData:
         path.parent.mkdir(parents=True, exist_ok=True)
         meta = {k: getattr(self, k) for k in ("target", "variant", "networks", "go_step", "movement_steps",
                                               "segment_bounds", "shown_seed", "summary", "hashes")}
-        np.savez(path, meta=json.dumps(meta), **{k: getattr(self, k) for k in self._arrays})
+        with open(path, "wb") as f:  # a file object: numpy adds no ".npz" to a temporary's name
+            np.savez(f, meta=json.dumps(meta), **{k: getattr(self, k) for k in self._arrays})
 
     @classmethod
     def load(cls, path: Path) -> TransferFigureData:
@@ -197,9 +198,10 @@ def load_transfer_figure(name: str, target: str, variant: str, cache_dir: Path |
     digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
     key = {"target": target, "variant": variant, "file": digest, "version": CACHE_VERSION}
     cached = cache_file(name, key, cache_dir) if cache_dir is not None else None
-    if cached is not None and cached.exists() and not refresh:
+    hit = load_verified(cached, TransferFigureData.load) if cached is not None and not refresh else None
+    if hit is not None:
         log.debug("%s: cache %s", name, cached)
-        return TransferFigureData.load(cached)
+        return hit
     from cabra_models.experiments.transfer import load_transfer
 
     ds = load_transfer(path)
@@ -226,7 +228,7 @@ def load_transfer_figure(name: str, target: str, variant: str, cache_dir: Path |
         summary=_summary(loss, hand, weights, target_path, networks, go, T, bounds),
         hashes={net: ds.attrs.get(f"weights_hash_{net}", "") for net in networks})
     if cached is not None:
-        data.save(cached)
+        save_verified(cached, data.save)
     return data
 
 

@@ -79,6 +79,7 @@ class S3Data:
 def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False) -> S3Data:
     """Every shipped configuration's history and final evaluation (small JSON files: no cache)."""
     from cabra_models.experiments.evaluate import shipped_task_blind_floor
+    from cabra_models.persistence.checkpoint import shipped_file
     from cabra_models.persistence.zoo import ABLATIONS_DIR, STUDENT_DIR, ablation_names
     from cabra_models.plant.tasks import FULL_TASKS
     from cabra_models.training.recipes import ABLATIONS
@@ -91,8 +92,8 @@ def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False) -> S3Data
                 data.missing[name] = (f"python -m cabra_models sweep --recipes {name} --seeds 0 --root "
                                       f"runs/sweeps/ablations, then ship-student --half --no-snapshots")
             continue
-        history = json.loads((folders[name] / "history.json").read_text())
-        info = json.loads((folders[name] / "config.json").read_text())
+        history = json.loads(shipped_file(folders[name], "history.json").read_text())
+        info = json.loads(shipped_file(folders[name], "config.json").read_text())
         data.iterations[name] = np.array([e["iteration"] for e in history["eval"]])
         data.curve[name] = np.array([e["mean"] for e in history["eval"]])
         data.final[name] = {t: info["evaluation"]["tasks"][t]["hand_l1"] for t in FULL_TASKS}

@@ -19,7 +19,7 @@ import logging
 from pathlib import Path
 from typing import Any, Callable
 
-from cabra_analysis.files import atomic_output, atomic_write_bytes, sha256_file
+from cabra_analysis.files import checksum_matches, write_with_checksum
 from cabra_models.persistence.zoo import DATA_DIR as SHIPPED_DATA_DIR
 
 log = logging.getLogger(__name__)
@@ -162,19 +162,10 @@ def cached_dataset(name: str, key: dict[str, Any], compute, cache_dir: Path | No
     return data
 
 
-def _checksum_file(path: Path) -> Path:
-    return path.with_name(path.name + ".sha256")
-
-
 def save_verified(path: Path, save: Callable[[Path], Any]) -> None:
-    """Write a cache file through ``save(tmp)`` atomically, then its checksum beside it
-    (``<name>.sha256``), which :func:`load_verified` checks. A writer killed between the two leaves a
-    file without a matching checksum: it is recomputed, never read."""
-    path = Path(path)
-    _checksum_file(path).unlink(missing_ok=True)
-    with atomic_output(path) as tmp:
-        save(tmp)
-    atomic_write_bytes(_checksum_file(path), (sha256_file(path) + "\n").encode())
+    """Write a cache file through ``save(tmp)`` atomically, with its checksum beside it, which
+    :func:`load_verified` checks (:func:`cabra_analysis.files.write_with_checksum`)."""
+    write_with_checksum(path, save)
 
 
 def load_verified(path: Path, load: Callable[[Path], Any]) -> Any | None:
@@ -183,10 +174,9 @@ def load_verified(path: Path, load: Callable[[Path], Any]) -> Any | None:
     path = Path(path)
     if not path.exists():
         return None
-    check = _checksum_file(path)
-    want = check.read_text().strip() if check.exists() else None
-    if want is None or want != sha256_file(path):
-        log.warning("cache %s %s: recomputing it", path, "has no checksum" if want is None else
+    ok = checksum_matches(path)
+    if not ok:
+        log.warning("cache %s %s: recomputing it", path, "has no checksum" if ok is None else
                     "does not match its checksum (damaged)")
         return None
     try:

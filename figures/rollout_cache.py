@@ -47,7 +47,7 @@ from cabra_models.persistence.checkpoint import weights_hash
 from cabra_models.persistence.zoo import load_student, load_teacher
 from cabra_models.plant.tasks import direction_grid
 from cabra_models.runtime import torch_settings
-from figures.paths import CACHE_DIR, DATA_DIR, MissingInput, cache_file, require
+from figures.paths import CACHE_DIR, DATA_DIR, MissingInput, cache_file, load_verified, require, save_verified
 
 __all__ = ["NETWORKS", "STUDENT_VARIABLES", "RolloutConditions", "StaleInput", "fingerprint", "inputs_hash",
            "shipped_rollouts", "weights_key"]
@@ -182,9 +182,10 @@ def shipped_rollouts(conditions: RolloutConditions, name: str, cache_dir: Path |
     out = []
     for network in NETWORKS:
         path = None if cache_dir is None else _rollout_path(name, conditions, network, weights, cache_dir)
-        if path is not None and path.exists() and not refresh:
+        cached = None if path is None or refresh else load_verified(path, load_rollouts)
+        if cached is not None:
             log.debug("%s: rollouts from %s", name, path)
-            out.append(load_rollouts(path))
+            out.append(cached)
             continue
         t0 = time.perf_counter()
         with torch_settings(threads=1), torch.no_grad():
@@ -200,8 +201,7 @@ def shipped_rollouts(conditions: RolloutConditions, name: str, cache_dir: Path |
                 ds = ds[list(STUDENT_VARIABLES)]
         log.info("%s: %s rollouts in %.1f s", name, network, time.perf_counter() - t0)
         if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            save_rollouts(ds, path, complevel=1)
+            save_verified(path, lambda tmp: save_rollouts(ds, tmp, complevel=1))
         out.append(ds)
     teacher_ds, student_ds = out
     return _with_trial_epochs(teacher_ds, student_ds), student_ds

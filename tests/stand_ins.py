@@ -7,6 +7,10 @@ Figure 5
 Training seeds
     :func:`seeds_values`: three made-up seeds of every headline number, shaped as
     :func:`figures.seeds_spread.seed_values` returns them.
+Student training
+    :func:`student_demonstrations` (demonstrations from an arm driven by random smooth
+    excitations, in :class:`~cabra_models.persistence.demonstrations.Demonstrations`) and
+    :func:`student_data` (a run's train and held-out sets).
 
 Examples
 --------
@@ -27,7 +31,7 @@ from figures.fig5_dsa_subspaces import Fig5Config, Fig5Data, compute
 from figures.rollout_cache import NETWORKS
 from figures.seeds_spread import HEADLINES
 
-__all__ = ["fig5_data", "fig5_rollouts", "fig5_tiny_config", "seeds_values"]
+__all__ = ["fig5_data", "fig5_rollouts", "fig5_tiny_config", "seeds_values", "student_data", "student_demonstrations"]
 
 STABLE_SAMPLES = 26  # the reset sample and the 25 stable steps
 HOLD_SAMPLES = 5
@@ -73,3 +77,36 @@ def seeds_values() -> xr.Dataset:
     value = 1 + 0.1 * rng.standard_normal((len(ids), 3))
     return xr.Dataset({"value": (("number", "seed"), value)}, coords={"number": ids, "seed": [0, 1, 2]},
                       attrs={"shipped_seed": 0})
+
+
+def student_demonstrations(tasks=(0, 1), delays=((5, 40), (10, 45)), n=6, seed=0) -> dict:
+    """Synthetic demonstrations: hand and feedback from an arm driven by random smooth excitations."""
+    import torch
+
+    from cabra_models.persistence.demonstrations import Demonstrations
+    from cabra_models.plant.arm import Arm
+    from cabra_models.plant.tasks import FULL_TASKS
+
+    arm, g = Arm(), torch.Generator().manual_seed(seed)
+    out = {}
+    for k in tasks:
+        for D, L in delays:
+            u = torch.sigmoid(torch.randn(n, L, 6, generator=g).cumsum(1) * 0.2 - 1.5)  # (n, L, 6)
+            s0 = arm.reset(batch_size=n)
+            states = arm.rollout(s0, u)  # (n, L, 42)
+            fb = torch.cat([arm.observe(s0)[:, None], arm.observe(states[:, :-1])], 1)  # (n, L, 14)
+            task = torch.zeros(n, L, 4)
+            task[:, 5:, 0] = 0.3 + 0.1 * k
+            task[:, 5 + D:, 1] = 1.0
+            task[:, 5:, 2:] = torch.randn(n, 1, 2, generator=g) * 0.1
+            obs = torch.cat([task, fb], -1)
+            hand = torch.cat([arm.hand(s0)[:, None], arm.hand(states)], 1)
+            out[FULL_TASKS[k], D] = Demonstrations(
+                task=FULL_TASKS[k], task_index=k, delay_steps=D, go_step=5 + D, midpoint=L // 2 + 3, obs=obs,
+                cues=task.clone(), excitation=u, hand=hand, direction=torch.zeros(n))
+    return out
+
+
+def student_data(demos: dict) -> dict:
+    """A student run's data: ``demos`` to train on and a small held-out set."""
+    return {"train": demos, "heldout": student_demonstrations(n=4, seed=1)}

@@ -210,16 +210,18 @@ def test_bad_input_messages():
     x = trials(0, n_time=30)
     kw = dict(progress=False)
     bad = x.copy()
-    bad[0, 3, 1] = np.nan
-    with pytest.raises(ValueError, match="1 NaN"):
+    bad[0, 3, 1] = np.nan  # NaN in some features only: not padding
+    with pytest.raises(ValueError, match="trial 0 has time steps with some features NaN"):
         dsa.compare(bad, x, n_delays=2, **kw)
     inf = x.copy()
     inf[1, 1, 1] = np.inf
     with pytest.raises(ValueError, match="infinite"):
         dsa.compare([x, inf], n_delays=2, **kw)
+    with pytest.raises(ValueError, match=r"\(trials, time, features\) or \(systems, trials, time, features\)"):
+        dsa.compare(x[None, None], x, **kw)
     with pytest.raises(ValueError, match=r"shape \(trials, time, features\) or \(time, features\)"):
-        dsa.compare(x[None], x, **kw)
-    with pytest.raises(ValueError, match="needs at least 41 time steps"):
+        dsa.fit_operator(x[None])
+    with pytest.raises(ValueError, match=r"X\[0\]: n_delays=40 .* needs at least 41 time steps"):
         dsa.compare(x, x, n_delays=40, **kw)
     with pytest.raises(ValueError, match=r"larger than the embedding.*3 \* 6 = 18"):
         dsa.compare(x, x, n_delays=3, rank=19, **kw)
@@ -234,8 +236,127 @@ def test_bad_input_messages():
     with pytest.raises(ValueError, match="pass Y"):
         dsa.compare(x, **kw)
     da = xr.DataArray(x, dims=("trial", "step", "unit"))
-    with pytest.raises(ValueError, match="missing \\['time'\\]"):
+    with pytest.raises(ValueError, match="missing 'time' \\(named by time_dim='time'\\)"):
         dsa.compare(da, da, **kw)
+
+
+# ---------------------------------------------------------------- trials of unequal lengths
+def reference_havok(trials, p, tau, r, lamb=dsa.DEFAULT_LAMB):
+    """The definition spelled out: H built row by row and stacked trial by trial, H^T = U S V^T,
+    V- and V+ within each trial, the ridge regression; returns (A_v, S, U)."""
+    span = (p - 1) * tau
+    Hs = [np.array([np.concatenate([x[t + (p - 1 - j) * tau] for j in range(p)])
+                    for t in range(len(x) - span)]) for x in trials]
+    U, S, Vt = np.linalg.svd(np.concatenate(Hs).T, full_matrices=False)
+    Vs = np.split(Vt[:r].T, np.cumsum([len(h) for h in Hs])[:-1])
+    vm, vp = np.concatenate([v[:-1] for v in Vs]), np.concatenate([v[1:] for v in Vs])
+    A = np.linalg.solve(vm.T @ vm + lamb * np.eye(r), vm.T @ vp).T
+    return A, S[:r], U[:, :r]
+
+
+def ragged_trials(seed=0, lengths=(14, 9, 14, 11), n_feat=3, eps=None):
+    """Trials of unequal lengths (two share one); with ``eps`` the last feature is a combination of
+    the others plus ``eps`` noise: an ill-conditioned Hankel matrix."""
+    rng = np.random.default_rng(seed)
+    out = [rng.standard_normal((n, n_feat)).cumsum(0) * 0.3 + rng.standard_normal((n, n_feat))
+           for n in lengths]
+    if eps is not None:
+        w = rng.standard_normal(n_feat - 1)
+        for x in out:
+            x[:, -1] = x[:, :-1] @ w + eps * rng.standard_normal(len(x))
+    return out
+
+
+def padded(trials, lead=()):
+    """Trials in one array, NaN-padded at the end (and ``lead[i]`` steps at the start of trial i)."""
+    lead = list(lead) + [0] * (len(trials) - len(lead))
+    out = np.full((len(trials), max(len(x) + k for x, k in zip(trials, lead)), trials[0].shape[1]), np.nan)
+    for i, (x, k) in enumerate(zip(trials, lead)):
+        out[i, k:k + len(x)] = x
+    return out
+
+
+@pytest.mark.parametrize("eps", [None, 1e-5])  # 1e-5: the thin-SVD path for ill-conditioned H
+@pytest.mark.parametrize("p, tau, r", [(1, 1, 3), (3, 1, 7), (3, 2, 9)])
+def test_unequal_trials_fit_the_definition(p, tau, r, eps):
+    x = ragged_trials(eps=eps)
+    A_ref, S_ref, U_ref = reference_havok(x, p, tau, r)
+    G = dsa.hankel_gram(x, p, tau)
+    if eps is not None:
+        ev = np.linalg.eigvalsh(G)
+        assert 1e-12 < ev[-r] / ev[-1] < 1e-10  # the branch that takes the SVD of H
+    H = np.concatenate([dsa.delay_embed(t, p, tau)[0] for t in x])
+    np.testing.assert_allclose(G, H.T @ H, rtol=1e-12, atol=1e-10)
+    tol = 1e-9 if eps is None else 1e-6
+    for form in (x, padded(x), padded(x, lead=(2, 0, 1))):  # a list of trials, NaN padding
+        op = dsa.fit_operator(form, n_delays=p, delay_interval=tau, rank=r)
+        np.testing.assert_allclose(op.singular_values, S_ref, rtol=1e-10)
+        D = np.sign(np.sum(op.modes * U_ref, axis=0))  # the singular vectors' signs
+        np.testing.assert_allclose(D[:, None] * op.A_v * D[None, :], A_ref, atol=tol)
+        ref_full = (U_ref * S_ref) @ A_ref @ (U_ref / S_ref).T
+        np.testing.assert_allclose(op.full_operator, ref_full, atol=tol * np.abs(ref_full).max())
+
+
+def test_unequal_trials_pool_their_steps_for_pca():
+    x = ragged_trials(n_feat=5)
+    pooled = np.concatenate(x)
+    mean = pooled.mean(0)
+    W = np.linalg.svd(pooled - mean, full_matrices=False)[2][:3].T
+    op = dsa.fit_operator(x, n_delays=2, rank=5, n_components=3)
+    ref = dsa.fit_operator([(t - mean) @ W for t in x], n_delays=2, rank=5)
+    np.testing.assert_allclose(np.abs(op.components), np.abs(W), atol=1e-12)
+    assert matched_gap(op.eigenvalues, ref.eigenvalues) < 1e-10
+    D = dsa.compare({"a": x, "b": padded(x)}, n_delays=2, rank=5, n_components=3, progress=False)
+    assert float(D[0, 1]) < 1e-6  # the same system in two forms
+
+
+def test_input_forms_of_one_collection_give_identical_numbers():
+    """A 4-D array is the list of its entries, equal-length trials in a list are the 3-D array, and
+    NaN padding is the list of the trials it holds: the same numbers, bit for bit."""
+    import torch
+
+    xs = [trials(s, n_time=30) for s in SEEDS]
+    kw = dict(n_delays=3, rank=8, n_components=5, progress=False, n_jobs=2)
+    ref = dsa.compare(xs, **kw)
+    np.testing.assert_array_equal(dsa.compare(np.stack(xs), **kw).values, ref.values)
+    np.testing.assert_array_equal(dsa.compare(torch.from_numpy(np.stack(xs)), **kw).values, ref.values)
+    np.testing.assert_array_equal(dsa.compare([list(x) for x in xs], **kw).values, ref.values)
+    assert dsa.compare(np.stack(xs), **kw).task.values.tolist() == [0, 1, 2]
+    cut = [[x[k, :30 - 3 * k] for k in range(len(x))] for x in xs]
+    ragged = dsa.compare({i: c for i, c in enumerate(cut)}, **kw)
+    np.testing.assert_array_equal(dsa.compare(np.stack([padded(c) for c in cut]), **kw).values, ragged.values)
+    da = xr.DataArray(np.stack([padded(c) for c in cut]), dims=("net", "trl", "t", "neuron"))
+    by_dims = dsa.compare(da, dim="net", time_dim="t", feature_dim="neuron", **kw)
+    np.testing.assert_array_equal(by_dims.values, ragged.values)
+    assert not np.allclose(ragged.values, ref.values)  # the cut trials are other data
+
+
+def test_unequal_trials_bad_input_messages():
+    x = ragged_trials()
+    kw = dict(n_delays=3, rank=4, progress=False)
+    with pytest.raises(ValueError, match=r"X\['b'\]: trial 1 has 9 time steps, and n_delays=9 .* needs at "
+                                         r"least 10 .*1 of 4 trials are that short"):
+        dsa.compare({"a": [x[0], x[2]], "b": x}, n_delays=9, progress=False)
+    with pytest.raises(ValueError, match=r"X: trial 1 has 9 time steps"):
+        dsa.fit_operator(x, n_delays=4, delay_interval=3)
+    gap = padded(x)
+    gap[2, 5] = np.nan
+    with pytest.raises(ValueError, match="trial 2 has NaN padding between time steps 0 and 13"):
+        dsa.compare([gap, gap], **kw)
+    part = padded(x)
+    part[3, 2, 0] = np.nan
+    with pytest.raises(ValueError, match="trial 3 has time steps with some features NaN"):
+        dsa.fit_operator(part, n_delays=3)
+    empty = padded(x)
+    empty[0] = np.nan
+    with pytest.raises(ValueError, match="trial 0 is all NaN padding"):
+        dsa.compare([x, empty], **kw)
+    with pytest.raises(ValueError, match=r"with 3 features like the first trial's, got shape \(9, 2\)"):
+        dsa.compare([x, [x[0], x[1][:, :2]]], **kw)
+    with pytest.raises(ValueError, match=r"2 trials with 3 transitions in all < rank"):  # (3 - 1) + (4 - 1) - 2
+        dsa.fit_operator(ragged_trials(lengths=(3, 4)), n_delays=2, rank=4)
+    with pytest.raises(ValueError, match="drop-in takes the trials of a system at one length.*dsa.compare"):
+        dsa.DSA([x, x], n_delays=2)
 
 
 # ---------------------------------------------------------------- against dsa-metric 2.0.2
@@ -245,6 +366,28 @@ def test_wasserstein_agrees_with_dsa_metric():
     ours = dsa.compare(xs, **kw)
     theirs = dsa.compare(xs, backend="dsa-metric", **kw)
     assert theirs.attrs["backend"] == "dsa-metric" and theirs.dims == ours.dims
+    assert (np.abs(ours - theirs) <= 1e-5 + 1e-4 * np.abs(theirs)).all()
+
+
+def test_unequal_trials_agree_with_dsa_metric():
+    """dsa-metric's DMD takes a system as a list of trials of unequal lengths and embeds them trial by
+    trial: its algorithm run in float64 gives our operator, and backend="dsa-metric" our scores."""
+    import torch
+    from DSA.dmd import DMD
+
+    cut = [[x[k, :50 - 4 * k] for k in range(len(x))] for x in (trials(s) for s in SEEDS)]
+    old = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    try:
+        model = DMD([t.copy() for t in cut[0]], n_delays=4, rank=10)
+        model.fit()
+        full_pkg = model.A_havok_dmd.numpy().copy()
+    finally:
+        torch.set_default_dtype(old)
+    np.testing.assert_allclose(dsa.fit_operator(cut[0], n_delays=4, rank=10).full_operator, full_pkg, atol=1e-9)
+    kw = dict(n_delays=4, rank=10, score_method="wasserstein", progress=False)
+    ours = dsa.compare(cut, **kw)
+    theirs = dsa.compare(cut, backend="dsa-metric", **kw)
     assert (np.abs(ours - theirs) <= 1e-5 + 1e-4 * np.abs(theirs)).all()
 
 

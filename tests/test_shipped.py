@@ -10,7 +10,8 @@ from cabra_models.networks.student import StudentConfig
 from cabra_models.persistence.zoo import ablation_names, load_ablation, load_student
 from cabra_models.release.ship import FLOAT16_TOLERANCE, ship_student
 from cabra_models.training.student import StudentTrainConfig, train_student
-from tests.test_student import _data, _demos
+from tests.stand_ins import student_data as _data
+from tests.stand_ins import student_demonstrations as _demos
 
 TINY = StudentConfig(n_hidden=16, n_codes=4)
 

@@ -17,6 +17,8 @@ from cabra_models.plant.arm import Arm
 from cabra_models.runtime import seeded
 from cabra_models.training.student import StudentTrainConfig, train_student
 from tests.reference_decoder import decode_selected_autograd
+from tests.stand_ins import student_data as _data
+from tests.stand_ins import student_demonstrations as _demos
 
 TINY = StudentConfig(n_hidden=16, n_codes=4)
 
@@ -24,35 +26,6 @@ TINY = StudentConfig(n_hidden=16, n_codes=4)
 def _student(cfg=TINY, seed=0):
     with seeded(seed):
         return Student(cfg)
-
-
-def _demos(tasks=(0, 1), delays=((5, 40), (10, 45)), n=6, seed=0) -> dict:
-    """Synthetic demonstrations: hand and feedback from an arm driven by random smooth excitations."""
-    from cabra_models.plant.tasks import FULL_TASKS
-
-    arm, g = Arm(), torch.Generator().manual_seed(seed)
-    out = {}
-    for k in tasks:
-        for D, L in delays:
-            u = torch.sigmoid(torch.randn(n, L, 6, generator=g).cumsum(1) * 0.2 - 1.5)  # (n, L, 6)
-            s0 = arm.reset(batch_size=n)
-            states = arm.rollout(s0, u)  # (n, L, 42)
-            fb = torch.cat([arm.observe(s0)[:, None], arm.observe(states[:, :-1])], 1)  # (n, L, 14)
-            task = torch.zeros(n, L, 4)
-            task[:, 5:, 0] = 0.3 + 0.1 * k
-            task[:, 5 + D:, 1] = 1.0
-            task[:, 5:, 2:] = torch.randn(n, 1, 2, generator=g) * 0.1
-            obs = torch.cat([task, fb], -1)
-            hand = torch.cat([arm.hand(s0)[:, None], arm.hand(states)], 1)
-            out[FULL_TASKS[k], D] = Demonstrations(
-                task=FULL_TASKS[k], task_index=k, delay_steps=D, go_step=5 + D, midpoint=L // 2 + 3, obs=obs,
-                cues=task.clone(), excitation=u, hand=hand, direction=torch.zeros(n))
-    return out
-
-
-@pytest.fixture(scope="module")
-def demos():
-    return _demos()
 
 
 @pytest.fixture(scope="module")
@@ -271,10 +244,6 @@ def test_code_entropy_weight_adds_the_trials_entropy(batch):
     (grad,) = torch.autograd.grad(0.7 * entropy, enc2.code_logits)
     stepped = enc2.code_logits.detach() - 10.0 * grad
     assert float(code_entropy(stepped, True)) < value - 1e-4
-
-
-def _data(demos):
-    return {"train": demos, "heldout": _demos(n=4, seed=1)}
 
 
 SCHEDULE = dict(iterations=6, batch_size=5, lr=3e-3, lr_final=1e-3, warm_iterations=2, eval_every=3,

@@ -129,12 +129,13 @@ def test_the_ablation_report_marks_runs_stale_not_run_and_ablations_not_shipped(
 
 
 def worker_settings_job(config: dict, seed: int, folder) -> dict:
-    """A job that reports the dask settings and malloc environment of the worker it runs on."""
+    """A job that reports whether a dask worker (and its profiler thread) shares its process, and
+    the malloc and thread environment it runs in."""
     import os
+    import threading
 
-    import dask
-
-    return {"profile": dask.config.get("distributed.worker.profile.enabled"),
+    return {"profiler": any("Profile" in t.name or "profile" in t.name for t in threading.enumerate()),
+            "in_worker": "distributed" in __import__("sys").modules,
             "malloc_trim": os.environ.get("MALLOC_TRIM_THRESHOLD_"),
             "omp_threads": os.environ.get("OMP_NUM_THREADS")}
 
@@ -142,14 +143,16 @@ def worker_settings_job(config: dict, seed: int, folder) -> dict:
 def test_local_cluster_workers_run_without_the_profiler_or_malloc_trimming(tmp_path):
     """dask's worker defaults slowed two side-by-side trainings 1.4x (``cabra_models.bench sweep``):
     the profiler takes the GIL 100 times a second, and the nanny's ``MALLOC_TRIM_THRESHOLD_``
-    returns freed activations to the system every iteration. Our workers start with neither."""
+    returns freed activations to the system every iteration. Our workers start with neither, and
+    each job runs in a child process of its worker, where no dask thread runs at all."""
     import dask
 
     assert dask.config.get("distributed.worker.profile.enabled") is True  # dask's defaults, here
     assert "MALLOC_TRIM_THRESHOLD_" in dask.config.get("distributed.nanny.pre-spawn-environ")
     job = Job("settings", "tests.test_sweep:worker_settings_job", {}, 0)
     report = run_sweep([job], tmp_path, engine="local", n_workers=1, progress=False)
-    assert report.finished[job.key] == {"profile": False, "malloc_trim": None, "omp_threads": "1"}
+    assert report.finished[job.key] == {"profiler": False, "in_worker": False, "malloc_trim": None,
+                                        "omp_threads": "1"}
 
 
 def test_a_student_job_kept_without_its_demonstrations_records_them_again_and_resumes(tmp_path, monkeypatch):

@@ -2,7 +2,9 @@
 
 Contract: :func:`_dsa_metric_matrix` runs dsa-metric on copies of the data and returns its
 scores as an (nx, ny) array, leaving the caller's global state as it was (torch's RNG,
-Python's ``random``, the root logger, the warning filters). This is the only module of
+Python's ``random``, the root logger, the warning filters). A system of trials of unequal
+lengths goes to dsa-metric as its list of (time_i, features) arrays, which its ``DMD`` embeds
+trial by trial. This is the only module of
 :mod:`cabra_analysis.dsa` that imports torch and dsa-metric, inside the function that needs
 them, so importing :mod:`cabra_analysis.dsa` imports neither.
 """
@@ -43,8 +45,8 @@ def _dsa_metric_matrix(xs, ys, *, n_delays, delay_interval, rank, lamb, score_me
             root.removeHandler(handler)
             handler.close()
         root.setLevel(root_level)
-    X = [np.array(x, copy=True) for x in xs]  # dsa-metric normalises in place
-    Y = None if ys is None else [np.array(y, copy=True) for y in ys]
+    X = [_copy(x) for x in xs]  # dsa-metric normalises in place
+    Y = None if ys is None else [_copy(y) for y in ys]
     kwargs = dict(n_delays=n_delays, delay_interval=delay_interval, rank=rank, lamb=lamb)
     kwargs.update(options or {})
     with torch.random.fork_rng(), warnings.catch_warnings():
@@ -56,6 +58,13 @@ def _dsa_metric_matrix(xs, ys, *, n_delays, delay_interval, rank, lamb, score_me
         out = np.asarray(model.fit_score(), dtype=float)
     nx, ny = len(xs), len(xs if ys is None else ys)
     return out.reshape(nx, ny)
+
+
+def _copy(trials):
+    """A copy of one system: a (trials, time, features) array, or a list of (time_i, features) arrays."""
+    if isinstance(trials, list):
+        return [np.array(t, copy=True) for t in trials]
+    return np.array(trials, copy=True)
 
 
 def _dist_version(dist: str) -> str:

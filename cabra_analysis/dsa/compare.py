@@ -1,7 +1,9 @@
 """DSA between collections of systems: :func:`compare`, the labelled pairwise matrix.
 
-Contract: :func:`compare` takes systems as arrays, lists, dicts or DataArrays, checks every
-system's parameters before any long work, fits one operator per system and scores every pair
+Contract: :func:`compare` takes systems as arrays, lists, dicts or DataArrays (the input
+forms of :func:`cabra_analysis.rank.effective_rank` and
+:func:`cabra_analysis.subspace.subspace_overlap`, trials of unequal lengths included), checks
+every system's parameters before any long work, fits one operator per system and scores every pair
 (X with itself: the upper triangle, mirrored, zero diagonal; X with Y: every pair), and
 returns an :class:`xarray.DataArray` labelled by the systems with the method and parameters in
 its ``attrs``. Fits and pairs share one pool of ``n_jobs`` threads, a pair starting as soon as
@@ -21,10 +23,10 @@ from threadpoolctl import threadpool_info, threadpool_limits
 from tqdm.auto import tqdm
 
 from .. import dims
-from .._checks import as_trials, check_int
+from .._checks import check_int, to_numpy
 from .._version import cabra_version
 from .backend_dsa_metric import _dist_version, _dsa_metric_matrix
-from .embedding import _check_delays
+from .embedding import Trials, _as_system, _embedded_lengths, _lengths, _n_features
 from .havok import DEFAULT_LAMB, _pca_reduce, fit_operator
 from .procrustes import DEFAULT_TOL, _check_tol, _unit
 from .scores import SCORE_METHODS, _aligned_score, _as_operator, _check_padding, operator_distance
@@ -39,11 +41,17 @@ def _is_single(x: Any, dim: str) -> bool:
         return False
     if isinstance(x, xr.DataArray):
         return dim not in x.dims
-    return True
+    return np.ndim(x) != 4  # (systems, trials, time, features) is a collection
 
 
-def _collection(x: Any, dim: str, name: str, time_dim: str, feature_dim: str):
-    """Return (labels, list of (trials, time, features) arrays) for a collection input."""
+def _collection(x: Any, dim: str, name: str, time_dim: str,
+                feature_dim: str) -> tuple[list[Any], list[str], list[Trials]]:
+    """Return (labels, names for messages, the systems' trials) for an input.
+
+    A dict or list holds one system per entry (a list entry of a dict or list is one system's
+    trials); a DataArray with ``dim`` one per entry along it; a 4-D array one per entry along
+    its first axis; anything else is one system. Each system is read by :func:`_as_system`.
+    """
     if isinstance(x, Mapping):
         labels = list(x.keys())
         items = list(x.values())
@@ -53,15 +61,19 @@ def _collection(x: Any, dim: str, name: str, time_dim: str, feature_dim: str):
     elif isinstance(x, xr.DataArray) and dim in x.dims:
         labels = list(x[dim].values)
         items = [x.isel({dim: i}) for i in range(x.sizes[dim])]
+    elif not isinstance(x, xr.DataArray) and np.ndim(x) == 4:
+        arr = to_numpy(x, name)  # (systems, trials, time, features)
+        labels, items = list(range(len(arr))), list(arr)
     else:
+        if not isinstance(x, xr.DataArray) and np.ndim(x) not in (2, 3):
+            raise ValueError(f"{name}: expected an array of shape (time, features), (trials, time, features) "
+                             f"or (systems, trials, time, features), got shape {np.shape(x)}")
         labels, items = [0], [x]
     if not items:
         raise ValueError(f"{name}: expected at least one system, got an empty collection")
-    arrays = [
-        as_trials(item, f"{name}[{label!r}]", time_dim, feature_dim)
-        for label, item in zip(labels, items)
-    ]
-    return labels, arrays
+    names = [f"{name}[{label!r}]" for label in labels]
+    systems = [_as_system(item, n, time_dim, feature_dim) for n, item in zip(names, items)]
+    return labels, names, systems
 
 
 def compare(
@@ -93,11 +105,24 @@ def compare(
     Parameters
     ----------
     X : array, list, dict or xarray.DataArray
-        Systems to compare. A list or dict holds one system per entry (dict keys become
-        labels); a DataArray with dim ``dim`` holds one system per entry along it. A
-        system is (trials, time, features) or (time, features): numpy, torch, or a
-        DataArray with ``time_dim`` and ``feature_dim`` (other dims stacked into trials).
-        A single system (not a collection) needs ``Y``.
+        Systems to compare, in the input forms of :func:`cabra_analysis.rank.effective_rank`:
+
+        * a collection: a dict (keys become labels) or a list (labels 0, 1, ...) of systems,
+          a DataArray with dim ``dim`` (one system per entry along it, its coordinates the
+          labels), or a numpy array or torch tensor of shape (systems, trials, time,
+          features) (as the list of its entries);
+        * a system: (trials, time, features) or (time, features), numpy or torch; a
+          DataArray with ``time_dim`` and ``feature_dim`` (its other dims stacked into
+          trials); or, inside a dict or list, a list of (time_i, features) arrays: the
+          system's trials, their lengths free to differ. The number of trials may differ
+          between systems.
+
+        Trials of unequal lengths may also be NaN-padded in one array: a time step whose
+        features are all NaN is padding and is dropped, at the start or the end of a trial
+        (padding inside a trial, and steps with only some features NaN, are errors). Each
+        trial contributes its own rows to the Hankel matrix (see :func:`fit_operator`) and
+        needs ``(n_delays - 1) * delay_interval + 2`` time steps. A single system (not a
+        collection) needs ``Y``.
     Y : same kinds as X, optional
         If given, every system of ``X`` is compared with every system of ``Y``;
         otherwise ``X`` with itself (symmetric, zero diagonal, as dsa-metric).
@@ -110,7 +135,8 @@ def compare(
         "dsa-metric" runs ``DSA.DSA`` itself on copies of the (PCA-reduced) data, with
         torch seeded by ``seed`` inside a forked RNG state; it imports torch.
     dim : str, default "task"
-        Name of the pairwise axis; the output dims are ``(dim, dim + "_other")``.
+        Name of the pairwise axis, and the dim of a DataArray that holds the systems; the
+        output dims are ``(dim, dim + "_other")``.
     time_dim, feature_dim : str
         Dim names for DataArray input.
     n_restarts : int or None, default None
@@ -179,20 +205,22 @@ def compare(
             f"X is a single system: pass Y to compare it with, or a list, dict or a "
             f"DataArray with dim {dim!r} to compare systems pairwise"
         )
-    x_labels, xs = _collection(X, dim, "X", time_dim, feature_dim)
-    y_labels, ys = (x_labels, None) if Y is None else _collection(Y, dim, "Y", time_dim, feature_dim)
+    x_labels, x_names, xs = _collection(X, dim, "X", time_dim, feature_dim)
+    y_labels, y_names, ys = ((x_labels, [], None) if Y is None
+                             else _collection(Y, dim, "Y", time_dim, feature_dim))
     systems = xs if ys is None else xs + ys
 
     # validate parameters on every system before any long work
-    for i, arr in enumerate(systems):
-        n_feat = arr.shape[2] if n_components is None else check_int(n_components, "n_components")
-        if n_components is not None and n_components > arr.shape[2]:
-            raise ValueError(f"n_components={n_components} is larger than the {arr.shape[2]} "
-                             f"features of system {i}")
-        _check_delays(arr.shape[1], n_delays, delay_interval, min_rows=2)
+    for name, trials in zip(x_names + y_names, systems):
+        n_in = _n_features(trials)
+        n_feat = n_in if n_components is None else check_int(n_components, "n_components")
+        if n_components is not None and n_components > n_in:
+            raise ValueError(f"n_components={n_components} is larger than the {n_in} "
+                             f"features of {name}")
+        _embedded_lengths(_lengths(trials), n_delays, delay_interval, min_rows=2, name=name)
         if rank is not None and check_int(rank, "rank") > n_delays * n_feat:
             raise ValueError(
-                f"rank={rank} is larger than the embedding of system {i}: n_delays * features "
+                f"rank={rank} is larger than the embedding of {name}: n_delays * features "
                 f"= {n_delays} * {n_feat} = {n_delays * n_feat}"
             )
     reduced = systems
@@ -218,8 +246,8 @@ def compare(
         n_restarts = None if n_restarts is None else check_int(n_restarts, "n_restarts", minimum=0)
         tol = _check_tol(tol)
 
-        def fit(arr: np.ndarray):
-            op = fit_operator(arr, n_delays, delay_interval, rank, None, lamb)
+        def fit(trials: Trials):
+            op = fit_operator(trials, n_delays, delay_interval, rank, None, lamb)
             if score_method == "wasserstein":
                 return op
             return _unit(_as_operator(op, "operator"))  # decompositions once per operator
@@ -241,7 +269,7 @@ def compare(
         values = np.zeros((n_x, n_x if ys is None else len(ys)))
         aligns: np.ndarray | None = None
         if return_alignment:
-            r = rank if rank is not None else n_delays * reduced[0].shape[2]
+            r = rank if rank is not None else n_delays * _n_features(reduced[0])
             aligns = np.zeros(values.shape + (r, r))
             if ys is None:
                 aligns[np.arange(n_x), np.arange(n_x)] = np.eye(r)
@@ -293,7 +321,7 @@ def _n_jobs(n_jobs: int | None) -> int:
     return max(1, min(blas)) if blas else 1
 
 
-def _fit_and_align(systems: Sequence[np.ndarray], pairs: Sequence[tuple[int, int]], fit, distance,
+def _fit_and_align(systems: Sequence[Trials], pairs: Sequence[tuple[int, int]], fit, distance,
                    n_jobs: int, fit_bar, pair_bar) -> list[float]:
     """Fit every system, then ``distance(op_i, op_j)`` for each pair ``(i, j)``; in order.
 

@@ -56,11 +56,17 @@ def _system(x: Any, name: str) -> np.ndarray:
     if not x:
         raise ValueError(f"{name}: expected arrays of trials, got an empty list")
     parts = [as_trials(part, f"{name}[{k}]") for k, part in enumerate(x)]
-    shapes = {part.shape[1:] for part in parts}
-    if len(shapes) > 1:
+    features = sorted({part.shape[2] for part in parts})
+    if len(features) > 1:
+        raise ValueError(f"{name}: its arrays have {features} features; the trials of a system share "
+                         "their features")
+    lengths = sorted({part.shape[1] for part in parts})
+    if len(lengths) > 1:
         raise ValueError(
-            f"{name}: its arrays have (time, features) {sorted(shapes)}; the exact solver "
-            "needs trials of one length: cut or pad them to a common length"
+            f"{name}: its trials have {len(lengths)} lengths ({lengths[0]} to {lengths[-1]} time steps); "
+            "this drop-in takes the trials of a system at one length: for trials of unequal lengths "
+            "call dsa.compare, which takes a system as a list of (time_i, features) arrays, e.g. "
+            "dsa.compare({'a': [trial, ...], 'b': [...]}, score_method='wasserstein', n_delays=...)"
         )
     return np.concatenate(parts, axis=0)
 
@@ -93,6 +99,8 @@ class DSA:
     X : array, or list of arrays
         A system is a numpy array or torch tensor of shape (trials, time, features) or
         (time, features), or a list of such arrays of one (time, features) shape, its trials.
+        Trials of unequal lengths raise ``ValueError``: :func:`compare` takes them (a system
+        as a list of (time_i, features) arrays).
         A list of systems is compared pairwise with itself when ``Y`` is ``None``.
     Y : array, list of arrays, or None
         A single system or a list of systems to compare every system of ``X`` with. A single

@@ -6,6 +6,11 @@ Contract: :func:`delay_embed` lays trials out as dsa-metric 2.0.2 does (``n_dela
 matrix with itself to rounding, without forming ``H``. Inputs are (trials, time, features) or
 (time, features), numpy, torch or xarray, and are never modified; too few time steps for the
 delays asked for is a ``ValueError`` that says how many are needed.
+
+One system's trials may differ in length (:func:`_as_system`): given as a list of
+(time_i, features) arrays, or NaN-padded in one array. Then each trial contributes its own
+``T_i - (n_delays - 1) * delay_interval`` rows, and ``H^T H`` is the sum over trials, computed
+once per group of trials of one length.
 """
 
 from __future__ import annotations
@@ -14,24 +19,137 @@ from typing import Any
 
 import numpy as np
 import scipy.fft
+import xarray as xr
 from numpy.lib.stride_tricks import sliding_window_view
 
-from .._checks import as_trials, check_int
+from .. import dims
+from .._checks import (
+    as_trials,
+    check_finite,
+    check_int,
+    check_measurable,
+    drop_padding,
+    pad_trials,
+    require_named_dims,
+    to_numpy,
+)
 
 __all__ = ["delay_embed", "hankel_gram"]
 
 
-def _check_delays(n_time: int, n_delays: int, delay_interval: int, min_rows: int = 2) -> int:
+def _check_delays(n_time: int, n_delays: int, delay_interval: int, min_rows: int = 2,
+                  name: str | None = None) -> int:
     n_delays = check_int(n_delays, "n_delays")
     delay_interval = check_int(delay_interval, "delay_interval")
     span = (n_delays - 1) * delay_interval
     if n_time - span < min_rows:
         raise ValueError(
-            f"n_delays={n_delays} with delay_interval={delay_interval} needs at least "
+            ("" if name is None else f"{name}: ")
+            + f"n_delays={n_delays} with delay_interval={delay_interval} needs at least "
             f"{span + min_rows} time steps (a window of {span + 1} steps and {min_rows - 1} "
             f"step(s) to predict), got {n_time}"
         )
     return n_time - span
+
+
+# One system's trials: a (trials, time, features) array when they share a length, else a list of
+# (time_i, features) arrays.
+Trials = np.ndarray | list[np.ndarray]
+
+
+def _as_system(x: Any, name: str = "X", time_dim: str = dims.TIME,
+               feature_dim: str = dims.UNIT) -> Trials:
+    """One system's trials, as a (trials, time, features) array when they share a length, else a list
+    of (time_i, features) arrays. The input is never modified; a NaN-free array is not copied.
+
+    ``x`` is (trials, time, features) or (time, features), numpy or torch; a DataArray with
+    ``time_dim`` and ``feature_dim`` (its other dims stacked into trials, C order); or a list of
+    (time_i, features) arrays, one per trial. A time step whose features are all NaN is padding and is
+    dropped, at the start or the end of a trial; padding between two steps of a trial would join
+    them into one transition, and is refused, as are steps with only some features NaN.
+    """
+    if isinstance(x, (list, tuple)):
+        arr = pad_trials(x, name)
+    elif isinstance(x, xr.DataArray):
+        require_named_dims(x, name, time_dim=time_dim, feature_dim=feature_dim)
+        rest = [d for d in x.dims if d not in (time_dim, feature_dim)]
+        arr = to_numpy(x.transpose(*rest, time_dim, feature_dim), name)
+        arr = arr.reshape(-1, arr.shape[-2], arr.shape[-1])
+    else:
+        arr = to_numpy(x, name)
+        if arr.ndim == 2:
+            arr = arr[None]
+        elif arr.ndim != 3:
+            raise ValueError(f"{name}: expected a system of shape (trials, time, features) or (time, features), "
+                             f"or a list of (time_i, features) trials, got shape {arr.shape}")
+    if min(arr.shape) < 1:
+        raise ValueError(f"{name}: expected a non-empty array, got shape {arr.shape}")
+    if not np.isnan(arr).any():
+        check_finite(arr, name)
+        check_measurable(arr, name, what="its dynamics")
+        return arr
+    trials = drop_padding(arr, name)
+    check_measurable(np.concatenate(trials), name, what="its dynamics")
+    for i, trial in enumerate(arr):
+        kept = np.flatnonzero(~np.isnan(trial).all(axis=-1))
+        if kept[-1] - kept[0] + 1 != len(kept):
+            raise ValueError(
+                f"{name}: trial {i} has NaN padding between time steps {kept[0]} and {kept[-1]}: padding is "
+                f"dropped only at the start or the end of a trial (a gap would join two steps into one "
+                f"transition); give the pieces as separate trials, e.g. a list of (time_i, features) arrays"
+            )
+    if len({len(t) for t in trials}) == 1:
+        return np.stack(trials)
+    return trials
+
+
+def _lengths(trials: Trials) -> list[int]:
+    """Time steps of each trial."""
+    if isinstance(trials, np.ndarray):
+        return [trials.shape[1]] * trials.shape[0]
+    return [len(t) for t in trials]
+
+
+def _n_features(trials: Trials) -> int:
+    return trials.shape[2] if isinstance(trials, np.ndarray) else trials[0].shape[1]
+
+
+def _by_length(trials: Trials) -> list[np.ndarray]:
+    """The trials as (trials, time, features) arrays, one per length, in order of first appearance
+    (an array is returned as it is)."""
+    if isinstance(trials, np.ndarray):
+        return [trials]
+    groups: dict[int, list[np.ndarray]] = {}
+    for t in trials:
+        groups.setdefault(len(t), []).append(t)
+    return [np.stack(g) for g in groups.values()]
+
+
+def _embedded_lengths(lengths: list[int], n_delays: int, delay_interval: int, min_rows: int = 2,
+                      name: str = "X") -> np.ndarray:
+    """Rows of the Hankel matrix per trial, ``T_i - (n_delays - 1) * delay_interval``; a trial too short
+    for the delays is refused, naming it."""
+    if len(set(lengths)) == 1:
+        return np.full(len(lengths), _check_delays(lengths[0], n_delays, delay_interval, min_rows, name))
+    n_delays = check_int(n_delays, "n_delays")
+    delay_interval = check_int(delay_interval, "delay_interval")
+    span = (n_delays - 1) * delay_interval
+    rows = np.asarray(lengths) - span
+    short = np.flatnonzero(rows < min_rows)
+    if short.size:
+        i = int(short[0])
+        raise ValueError(
+            f"{name}: trial {i} has {lengths[i]} time steps, and n_delays={n_delays} with "
+            f"delay_interval={delay_interval} needs at least {span + min_rows} (a window of {span + 1} "
+            f"steps and {min_rows - 1} step(s) to predict); {short.size} of {len(lengths)} trials are that "
+            f"short: leave them out or use fewer delays"
+        )
+    return rows
+
+
+def _rows(parts: list[np.ndarray]) -> np.ndarray:
+    """Row blocks stacked (a single block as it is, not copied)."""
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
 def delay_embed(X: Any, n_delays: int, delay_interval: int = 1) -> np.ndarray:
@@ -85,15 +203,17 @@ def hankel_gram(X: Any, n_delays: int, delay_interval: int = 1) -> np.ndarray:
 
     Parameters
     ----------
-    X : array_like, shape (trials, time, features) or (time, features)
-        Data.
+    X : array_like, shape (trials, time, features) or (time, features), or a list of trials
+        Data. Trials of unequal lengths, as a list of (time_i, features) arrays or NaN-padded
+        (a step whose features are all NaN is padding), give the sum of the trials' Grams.
     n_delays, delay_interval : int
         As in :func:`delay_embed`.
 
     Returns
     -------
     numpy.ndarray, shape (p * features, p * features)
-        Equal to ``H.T @ H`` with ``H = delay_embed(X, ...).reshape(-1, p * features)``.
+        Equal to ``H.T @ H`` with ``H = delay_embed(X, ...).reshape(-1, p * features)``, or with
+        the trials' embeddings stacked for trials of unequal lengths.
 
     Example
     -------
@@ -102,9 +222,23 @@ def hankel_gram(X: Any, n_delays: int, delay_interval: int = 1) -> np.ndarray:
     >>> H = delay_embed(X, 4).reshape(-1, 8)
     >>> bool(np.allclose(hankel_gram(X, 4), H.T @ H))
     True
+    >>> trials = [X[0], X[1, :15], X[2, :9]]                  # unequal lengths
+    >>> H = np.concatenate([delay_embed(t, 4)[0] for t in trials])
+    >>> bool(np.allclose(hankel_gram(trials, 4), H.T @ H))
+    True
     """
-    X = as_trials(X, "X")
-    return _hankel_gram(X, check_int(n_delays, "n_delays"), check_int(delay_interval, "delay_interval"))
+    trials = _as_system(X, "X")
+    p, tau = check_int(n_delays, "n_delays"), check_int(delay_interval, "delay_interval")
+    _embedded_lengths(_lengths(trials), p, tau, min_rows=1)
+    return _sum_grams(_by_length(trials), p, tau)
+
+
+def _sum_grams(groups: list[np.ndarray], p: int, tau: int) -> np.ndarray:
+    """``H^T H`` of trials given as (trials, time, features) arrays of one length each."""
+    G = _hankel_gram(groups[0], p, tau)
+    for g in groups[1:]:
+        G += _hankel_gram(g, p, tau)
+    return G
 
 
 def _hankel_gram(X: np.ndarray, p: int, tau: int) -> np.ndarray:

@@ -5,8 +5,10 @@ Contract: :func:`fit_operator` returns the :class:`HavokOperator` ``A_v`` that d
 Hankel matrix, ridge ``lamb``), computed in float64, optionally after a PCA reduction of the
 data (centred over trials and time, as sklearn's PCA). ``A_v`` is defined up to ``D A_v D``
 with ``D = diag(+-1)`` (the signs of singular vectors): compare eigenvalues or distances, not
-entries. Parameters are checked before any work, and a rank the data cannot support is a
-``ValueError`` that names a fix.
+entries. Trials of unequal lengths (a list of (time_i, features) arrays, or NaN padding) are
+fitted as the definition reads: each trial contributes its own rows to the Hankel matrix, and
+``V-``, ``V+`` are taken within each trial. Parameters are checked before any work, and a rank
+the data cannot support is a ``ValueError`` that names a fix.
 """
 
 from __future__ import annotations
@@ -18,8 +20,18 @@ import numpy as np
 import scipy.fft
 
 from .. import _lapack, dims
-from .._checks import as_trials, check_int
-from .embedding import _check_delays, _hankel_gram, delay_embed
+from .._checks import check_int
+from .embedding import (
+    Trials,
+    _as_system,
+    _by_length,
+    _embedded_lengths,
+    _lengths,
+    _n_features,
+    _rows,
+    _sum_grams,
+    delay_embed,
+)
 
 __all__ = ["DEFAULT_LAMB", "HavokOperator", "fit_operator"]
 
@@ -75,18 +87,40 @@ class HavokOperator:
         return (self.modes * s) @ self.A_v @ (self.modes / s).T
 
 
-def _pca_reduce(X: np.ndarray, n_components: int) -> tuple[np.ndarray, np.ndarray]:
-    K, T, N = X.shape
+def _pca_reduce(X: Trials, n_components: int) -> tuple[Trials, np.ndarray]:
+    """PCA of one system, centred over every time step of every trial pooled; the trials keep
+    their form (an array, or a list of trials of unequal lengths)."""
+    N = _n_features(X)
     n_components = check_int(n_components, "n_components")
     if n_components > N:
         raise ValueError(
             f"n_components={n_components} is larger than the number of features {N}"
         )
-    flat = X.reshape(-1, N)
+    flat = X.reshape(-1, N) if isinstance(X, np.ndarray) else np.concatenate(X)
     centred = flat - flat.mean(axis=0)
     _, _, vt = np.linalg.svd(centred, full_matrices=False)
     W = vt[:n_components].T  # (N, m)
-    return (centred @ W).reshape(K, T, n_components), W
+    Z = centred @ W  # (samples, m)
+    if isinstance(X, np.ndarray):
+        return Z.reshape(X.shape[0], X.shape[1], n_components), W
+    return np.split(Z, np.cumsum(_lengths(X))[:-1]), W
+
+
+def _project(data: np.ndarray, U: np.ndarray, s: np.ndarray, p: int, tau: int) -> np.ndarray:
+    """``V = H U S^-1`` for (trials, time, features) of one length: (trials, T', rank)."""
+    K, T, N = data.shape
+    rank = U.shape[1]
+    t_emb = T - (p - 1) * tau
+    # row (k, t) is sum_j x_{k, t + j tau} U_{p-1-j}, a correlation in time, computed by FFT
+    # (t + j tau <= T - 1 < L: no wrap-around).
+    L = scipy.fft.next_fast_len(T, real=True)
+    filt = np.zeros((L, N, rank))
+    filt[: (p - 1) * tau + 1: tau] = U.reshape(p, N, rank)[::-1]
+    xf = scipy.fft.rfft(data, n=L, axis=1).transpose(1, 0, 2)  # (F, K, N)
+    hf = np.conj(scipy.fft.rfft(filt, axis=0))  # (F, N, r)
+    V = scipy.fft.irfft(np.matmul(xf, hf), n=L, axis=0)[:t_emb].transpose(1, 0, 2)  # (K, T', r)
+    V /= s
+    return V
 
 
 def fit_operator(
@@ -104,9 +138,13 @@ def fit_operator(
 
     Parameters
     ----------
-    X : array_like or xarray.DataArray
+    X : array_like, list of arrays, or xarray.DataArray
         (trials, time, features) or (time, features); numpy, torch, or a DataArray with
-        ``time_dim`` and ``feature_dim`` (its other dims are stacked into trials).
+        ``time_dim`` and ``feature_dim`` (its other dims are stacked into trials). Trials of
+        unequal lengths: a list of (time_i, features) arrays, or NaN padding (a time step
+        whose features are all NaN is padding, dropped at the start or end of a trial; some
+        features NaN is an error). Each trial needs ``(n_delays - 1) * delay_interval + 2``
+        time steps.
     n_delays : int, default 1
         Number of delay blocks (the paper's lag p=90 is ``n_delays=90``).
     delay_interval : int, default 1
@@ -115,7 +153,8 @@ def fit_operator(
         Columns of ``V`` kept; ``None`` keeps all ``n_delays * features``. A rank larger
         than the embedding is an error (dsa-metric clips it silently).
     n_components : int or None, default None
-        If given, PCA-reduce the data (centred) to this many dims first.
+        If given, PCA-reduce the data (centred over the time steps of all trials pooled) to
+        this many dims first.
     lamb : float, default 1e-8
         Ridge of the regression, as dsa-metric.
     time_dim, feature_dim : str
@@ -135,15 +174,20 @@ def fit_operator(
     >>> op = fit_operator(x, n_delays=1, rank=2)
     >>> np.sort_complex(op.eigenvalues).round(6)
     array([0.9-0.2j, 0.9+0.2j])
+    >>> trials = [x[:300], x[:120], x[:45]]                # trials of unequal lengths
+    >>> np.sort_complex(fit_operator(trials, rank=2).eigenvalues).round(6)
+    array([0.9-0.2j, 0.9+0.2j])
     """
-    data = as_trials(X, "X", time_dim, feature_dim)
+    data = _as_system(X, "X", time_dim, feature_dim)
     components = None
     if n_components is not None:
         data, components = _pca_reduce(data, n_components)
-    K, T, N = data.shape
+    groups = _by_length(data)  # (trials, time, features) per trial length
+    N = _n_features(data)
     p = check_int(n_delays, "n_delays")
     tau = check_int(delay_interval, "delay_interval")
-    t_emb = _check_delays(T, p, tau, min_rows=2)
+    t_emb = _embedded_lengths(_lengths(data), p, tau, min_rows=2)  # Hankel rows per trial
+    K = len(t_emb)
     n_cols = p * N
     if rank is None:
         rank = n_cols
@@ -153,16 +197,17 @@ def fit_operator(
             f"rank={rank} is larger than the embedding: n_delays * features = "
             f"{p} * {N} = {n_cols}"
         )
-    n_rows = K * t_emb
+    n_rows = int(t_emb.sum())
     if rank > n_rows - K:
+        counted = (f"{K} trial(s) x {t_emb[0] - 1} transitions = {n_rows - K}" if len(groups) == 1
+                   else f"{K} trials with {n_rows - K} transitions in all")
         raise ValueError(
-            f"rank={rank} needs more embedded samples: {K} trial(s) x {t_emb - 1} "
-            f"transitions = {n_rows - K} < rank; use fewer delays or a lower rank"
+            f"rank={rank} needs more embedded samples: {counted} < rank; use fewer delays or a lower rank"
         )
     if not np.isfinite(lamb) or lamb < 0:
         raise ValueError(f"lamb: expected a finite non-negative float, got {lamb!r}")
 
-    G = _hankel_gram(data, p, tau)
+    G = _sum_grams(groups, p, tau)  # H^T H: the sum of the trials' Grams
     # LAPACK dsyevr, as scipy.linalg.eigh(G, subset_by_index=..., driver="evr") but
     # without holding the GIL (fits run in threads)
     evals, U = _lapack.eigh_top(G, rank)
@@ -175,24 +220,17 @@ def fit_operator(
         )
     if evals[-1] < 1e-10 * top:
         # the Gram matrix squares the condition number: use a thin SVD of H instead
-        H = delay_embed(data, p, tau).reshape(n_rows, n_cols)
+        H = _rows([delay_embed(g, p, tau).reshape(-1, n_cols) for g in groups])  # (n_rows, n_cols)
         _, s, vt = np.linalg.svd(H, full_matrices=False)
         U = vt[:rank].T
         s = s[:rank]
     else:
         s = np.sqrt(evals)
 
-    # V = H U S^-1: row (k, t) is sum_j x_{k, t + j tau} U_{p-1-j}, a correlation in time,
-    # computed by FFT (t + j tau <= T - 1 < L: no wrap-around).
-    L = scipy.fft.next_fast_len(T, real=True)
-    filt = np.zeros((L, N, rank))
-    filt[: (p - 1) * tau + 1: tau] = U.reshape(p, N, rank)[::-1]
-    xf = scipy.fft.rfft(data, n=L, axis=1).transpose(1, 0, 2)  # (F, K, N)
-    hf = np.conj(scipy.fft.rfft(filt, axis=0))  # (F, N, r)
-    V = scipy.fft.irfft(np.matmul(xf, hf), n=L, axis=0)[:t_emb].transpose(1, 0, 2)  # (K, T', r)
-    V /= s
-    v_minus = V[:, :-1].reshape(-1, rank)
-    v_plus = V[:, 1:].reshape(-1, rank)
+    # V = H U S^-1, and V-, V+ within each trial
+    Vs = [_project(g, U, s, p, tau) for g in groups]  # (trials, T', r) per length
+    v_minus = _rows([V[:, :-1].reshape(-1, rank) for V in Vs])
+    v_plus = _rows([V[:, 1:].reshape(-1, rank) for V in Vs])
     gram = v_minus.T @ v_minus
     gram[np.diag_indices_from(gram)] += lamb
     A_v = np.linalg.solve(gram, v_minus.T @ v_plus).T

@@ -68,6 +68,7 @@ from cabra_models.networks.teacher import (
 )
 from cabra_models.plant.arm import STATE_LAYOUT, Arm
 from cabra_models.plant.tasks import FULL_TASKS, N_CUES
+from cabra_models.runtime import check_fields
 
 __all__ = ["DecoderRollout", "DecoderTerms", "Encoding", "Student", "StudentBatch", "StudentConfig"]
 
@@ -114,6 +115,8 @@ class StudentConfig:
     task: float = 0.5
 
     def __post_init__(self):
+        check_fields(self, positive=("n_hidden", "n_codes", "n_segments", "n_tasks", "n_muscles", "task_hidden",
+                                     "diayn_hidden", "diayn_bins", "tau_z", "tau_z_grad", "tau_b"))
         if self.residual_form not in RESIDUAL_FORMS:
             raise ValueError(f"residual_form must be one of {RESIDUAL_FORMS}, got {self.residual_form!r}")
         if self.kl_z_over not in ("trial", "batch"):

@@ -44,6 +44,7 @@ from cabra_models.plant.tasks import (
     TASK_INPUT_NAMES,
     TrialBatch,
 )
+from cabra_models.runtime import check_fields
 
 __all__ = ["INPUT_NAMES", "N_INPUTS", "OBSERVATION_CUES", "OBSERVATION_FEEDBACK", "OBSERVATION_NAMES",
            "OBSERVATION_SIZE", "OBSERVATION_SLICE", "Teacher", "TeacherConfig", "TeacherRollout", "hand_l1"]
@@ -74,6 +75,11 @@ class TeacherConfig:
     w_rate: float = 1e-3
     w_weight: float = 1e-3
     w_dynamics: float = 1e-3
+
+    def __post_init__(self):
+        check_fields(self, positive=("n_hidden", "alpha", "n_muscles"))
+        if self.alpha > 1:
+            raise ValueError(f"TeacherConfig.alpha: expected a leak in (0, 1], got {self.alpha!r}")
 
     @property
     def n_inputs(self) -> int:

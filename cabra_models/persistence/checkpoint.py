@@ -23,9 +23,12 @@ from cabra_analysis.files import atomic_write_bytes, sha256_file
 from cabra_models import __version__
 
 __all__ = ["CheckpointError", "atomic_write_bytes", "atomic_write_json", "load_checkpoint", "load_shipped",
+           "payload_digest", "shipped_file", "verify_digest",
            "load_weights", "save_checkpoint", "ship_model", "sha256", "weights_hash"]
 
 FORMAT_VERSION = 1
+#: what a shipped model's readers read, so what its manifest must list (history.json where there is one)
+SHIPPED_FILES = ("weights.safetensors", "config.json", "history.json")
 
 
 class CheckpointError(RuntimeError):
@@ -74,6 +77,7 @@ def save_checkpoint(path: str | Path, *, kind: str, config: Any, model: torch.nn
         "optimizer": optimizer.state_dict() if optimizer is not None else None,
         **extra,
     }
+    payload["checksum"] = payload_digest(payload)
     buf = io.BytesIO()
     torch.save(payload, buf)
     atomic_write_bytes(path, buf.getvalue())
@@ -92,7 +96,53 @@ def load_checkpoint(path: str | Path, kind: str) -> dict[str, Any]:
         raise CheckpointError(f"{path} is not a cabra checkpoint of format {FORMAT_VERSION}")
     if payload.get("kind") != kind:
         raise CheckpointError(f"{path} holds a {payload.get('kind')!r} checkpoint, expected {kind!r}")
+    verify_digest(payload, path)
     return payload
+
+
+def payload_digest(obj: Any) -> str:
+    """SHA-256 of a checkpoint's content: every tensor's dtype, shape and bytes and every plain value,
+    walked in a fixed order (the ``checksum`` entry itself left out). Any flipped byte of a weight, an
+    optimizer moment or a recorded number changes it."""
+    h = hashlib.sha256()
+
+    def walk(x: Any) -> None:
+        if isinstance(x, torch.Tensor):
+            t = x.detach().cpu().contiguous()
+            h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
+            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+        elif isinstance(x, dict):
+            h.update(b"{")
+            for k in sorted(x, key=repr):
+                if k != "checksum":
+                    h.update(repr(k).encode())
+                    walk(x[k])
+            h.update(b"}")
+        elif isinstance(x, (list, tuple)):
+            h.update(b"[" if isinstance(x, list) else b"(")
+            for v in x:
+                walk(v)
+            h.update(b"]")
+        else:
+            h.update(f"{type(x).__name__}:{x!r};".encode())
+
+    walk(obj)
+    return h.hexdigest()
+
+
+def verify_digest(payload: dict, path: str | Path, remedy: str | None = None) -> None:
+    """Refuse a payload whose content does not match the ``checksum`` it was saved with (files saved
+    before checksums were recorded have none and are read as they are). The message names ``remedy``,
+    or for a checkpoint the other checkpoints kept beside it."""
+    want = payload.get("checksum")
+    if want is not None and payload_digest(payload) != want:
+        path = Path(path)
+        if remedy is None:
+            others = [p.name for p in sorted(path.parent.glob("*.pt")) if p != path and p.name != "demonstrations.pt"]
+            remedy = (f"the other checkpoint(s) kept in {path.parent}: {', '.join(others)} (copy one over "
+                      f"{path.name} to resume from it)") if others else "no other checkpoint is kept in this run"
+        raise CheckpointError(f"{path} does not match its checksum: the file is damaged (a flipped byte in a "
+                              f"tensor or a recorded value); {remedy}")
 
 
 def load_weights(model: torch.nn.Module, weights: dict[str, torch.Tensor], source: str | Path) -> torch.nn.Module:
@@ -131,6 +181,24 @@ def ship_model(folder: str | Path, *, kind: str, config: Any, model: torch.nn.Mo
     return folder
 
 
+def shipped_file(folder: str | Path, name: str) -> Path:
+    """The path of file ``name`` of a shipped model folder, after checking it against the folder's
+    manifest (for readers of one file, such as a figure reading ``history.json``)."""
+    folder = Path(folder)
+    manifest_path = folder / "manifest.json"
+    if not manifest_path.is_file():
+        raise CheckpointError(f"no shipped model at {folder} (manifest.json missing)")
+    digest = json.loads(manifest_path.read_text()).get("files", {}).get(name)
+    if digest is None:
+        raise CheckpointError(f"{manifest_path} does not list {name}: it carries no checksum to check it against")
+    path = folder / name
+    if not path.is_file():
+        raise CheckpointError(f"{path} is missing (listed in {manifest_path})")
+    if sha256(path) != digest:
+        raise CheckpointError(f"{path} does not match its checksum in {manifest_path}: corrupted or edited")
+    return path
+
+
 def load_shipped(folder: str | Path, kind: str) -> tuple[dict[str, Any], dict[str, torch.Tensor], str]:
     """Verify a shipped model's checksums; returns (config.json contents, weights, weights SHA-256)."""
     folder = Path(folder)
@@ -140,6 +208,11 @@ def load_shipped(folder: str | Path, kind: str) -> tuple[dict[str, Any], dict[st
     manifest = json.loads(manifest_path.read_text())
     if manifest.get("kind") != kind:
         raise CheckpointError(f"{folder} holds a {manifest.get('kind')!r} model, expected {kind!r}")
+    unlisted = [name for name in SHIPPED_FILES if name not in manifest.get("files", {})
+                and (name != "history.json" or (folder / name).exists())]
+    if unlisted:
+        raise CheckpointError(f"{manifest_path} does not list {unlisted}: every file the loader reads must carry "
+                              f"its checksum (ship the model again with ship-teacher / ship-student)")
     for name, digest in manifest["files"].items():
         path = folder / name
         if not path.is_file():

@@ -16,7 +16,7 @@ from typing import Mapping
 import torch
 
 from cabra_models.networks.teacher import OBSERVATION_SIZE
-from cabra_models.persistence.checkpoint import CheckpointError, atomic_write_bytes
+from cabra_models.persistence.checkpoint import CheckpointError, atomic_write_bytes, payload_digest, verify_digest
 from cabra_models.plant.arm import MUSCLE_NAMES
 from cabra_models.plant.tasks import COMPOUND_STEPS, CUE_SLICE, STABLE_STEPS
 
@@ -98,20 +98,25 @@ def check_demonstrations(d: Demonstrations, name: str = "demonstrations") -> Dem
 def save_demonstrations(path: str | Path, data: Mapping[str, Mapping]) -> None:
     """Write ``{"train": demos, "heldout": demos}`` atomically (read back by :func:`load_demonstrations`)."""
     payload = {split: [dataclasses.asdict(d) for d in demos.values()] for split, demos in data.items()}
+    payload = {"format": 1, "kind": "student-demonstrations", **payload}
+    payload["checksum"] = payload_digest(payload)
     buf = io.BytesIO()
-    torch.save({"format": 1, "kind": "student-demonstrations", **payload}, buf)
+    torch.save(payload, buf)
     atomic_write_bytes(path, buf.getvalue())
 
 
 def load_demonstrations(path: str | Path) -> dict[str, dict]:
-    """Read ``demonstrations.pt`` of a student run: ``{"train": {...}, "heldout": {...}}``."""
+    """Read ``demonstrations.pt`` of a student run: ``{"train": {...}, "heldout": {...}}``; a file that
+    does not match the checksum it was saved with is refused."""
     path = Path(path)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:
         raise CheckpointError(f"demonstrations {path} cannot be read ({err})") from err
-    if payload.get("kind") != "student-demonstrations":
+    if not isinstance(payload, dict) or payload.get("kind") != "student-demonstrations":
         raise CheckpointError(f"{path} does not hold student demonstrations")
+    verify_digest(payload, path, remedy="record them again from the teacher (they are deterministic: "
+                                        "experiments.rollout.record_student_data, then save_demonstrations)")
 
     def read(d: dict) -> Demonstrations:
         if "task_inputs" in d:  # written before the field was named for what it holds

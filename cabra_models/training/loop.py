@@ -45,8 +45,9 @@ from cabra_models.persistence.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
+from cabra_models.persistence.run_lock import run_lock
 from cabra_models.plant.arm import NonFiniteExcitation
-from cabra_models.runtime import torch_settings
+from cabra_models.runtime import check_fields, torch_settings
 
 __all__ = ["NonFiniteLoss", "TrainConfig", "Trainer", "TrainingJob", "iteration_seed"]
 
@@ -84,6 +85,7 @@ class TrainConfig:
     anneal_iterations: int | None = None  # where the cosine reaches lr_final (None: at ``iterations``)
 
     def __post_init__(self):
+        check_fields(self)
         for name in ("iterations", "batch_size", "threads", "checkpoint_every", "log_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
@@ -208,9 +210,10 @@ class Trainer:
     def run(self, *, resume: bool = False, stop_after: int | None = None) -> torch.nn.Module:
         """Train to ``train_config.iterations`` (or ``stop_after`` more iterations), checkpointing
         on the way; returns the model. A non-finite loss or gradient raises :class:`NonFiniteLoss`
-        and leaves the last good checkpoint in place."""
+        and leaves the last good checkpoint in place. The run folder is locked while it runs: a second
+        process training into it is refused (:class:`~cabra_models.persistence.run_lock.RunInUse`)."""
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        with torch_settings(**self.job.settings()):
+        with run_lock(self.out_dir, f"{self.job.kind} training"), torch_settings(**self.job.settings()):
             return self._run(resume, stop_after)
 
     def _run(self, resume: bool, stop_after: int | None) -> torch.nn.Module:

@@ -36,6 +36,7 @@ from cabra_models.persistence.demonstrations import (
     load_demonstrations,
     save_demonstrations,
 )
+from cabra_models.persistence.run_lock import run_lock
 from cabra_models.persistence.zoo import load_student, load_student_checkpoint
 from cabra_models.runtime import rng_preserved, seeded
 from cabra_models.training.loop import (
@@ -194,22 +195,23 @@ def train_student(out_dir: str | Path, teacher=None, model_config: StudentConfig
     >>> student = train_student("runs/student", teacher, stop_after=100)      # doctest: +SKIP
     """
     out_dir = Path(out_dir)
-    ckpt, demo_path = out_dir / "checkpoint.pt", out_dir / "demonstrations.pt"
-    if resume and ckpt.exists():
-        model_config, train_config = resumed_configs(ckpt, KIND, StudentConfig, StudentTrainConfig, model_config,
-                                                     train_config)
-        data = load_demonstrations(demo_path)
-    else:
-        model_config = model_config or StudentConfig()
-        train_config = train_config or StudentTrainConfig()
-        if data is None:
-            if teacher is None:
-                raise ValueError("a fresh student run needs a teacher (or data=) to record demonstrations from")
-            data = record_student_data(teacher, repeats=train_config.demo_repeats, noise=train_config.demo_noise,
-                                       seed=train_config.demo_seed)
-        out_dir.mkdir(parents=True, exist_ok=True)
-        save_demonstrations(demo_path, data)
-    job = StudentJob(model_config, train_config, data)
-    return Trainer(job, out_dir, progress=progress).run(resume=resume, stop_after=stop_after)
+    with run_lock(out_dir, "student training"):  # held from the demonstrations on
+        ckpt, demo_path = out_dir / "checkpoint.pt", out_dir / "demonstrations.pt"
+        if resume and ckpt.exists():
+            model_config, train_config = resumed_configs(ckpt, KIND, StudentConfig, StudentTrainConfig, model_config,
+                                                         train_config)
+            data = load_demonstrations(demo_path)
+        else:
+            model_config = model_config or StudentConfig()
+            train_config = train_config or StudentTrainConfig()
+            if data is None:
+                if teacher is None:
+                    raise ValueError("a fresh student run needs a teacher (or data=) to record demonstrations from")
+                data = record_student_data(teacher, repeats=train_config.demo_repeats, noise=train_config.demo_noise,
+                                           seed=train_config.demo_seed)
+            out_dir.mkdir(parents=True, exist_ok=True)
+            save_demonstrations(demo_path, data)
+        job = StudentJob(model_config, train_config, data)
+        return Trainer(job, out_dir, progress=progress).run(resume=resume, stop_after=stop_after)
 
 

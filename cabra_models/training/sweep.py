@@ -34,12 +34,16 @@ import hashlib
 import importlib
 import json
 import logging
+import signal
+import subprocess
+import sys
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
 from cabra_models.persistence.checkpoint import atomic_write_json
+from cabra_models.persistence.run_lock import run_lock
 
 __all__ = ["WORKER_CONFIG", "Job", "SweepReport", "config_hash", "demo_job", "gather", "run_job", "run_sweep"]
 
@@ -110,24 +114,53 @@ def run_job(job: Job, root: str | Path) -> dict:
 
     Without any engine: this is what each worker calls. An interrupted job is run again from
     the start of its function, which resumes from whatever checkpoints it wrote in its folder.
+    The job folder is locked while the job runs: a second sweep on the same root waits for the
+    job the first is running, then finds it done, so every job runs once.
     """
     folder = Path(root) / job.key
     done = folder / "result.json"
     if done.is_file():
         return json.loads(done.read_text())["result"]
-    folder.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(folder / "job.json", dataclasses.asdict(job))
-    result = job.function()(dict(job.config), job.seed, folder)
-    atomic_write_json(done, {"job": dataclasses.asdict(job), "result": result})
+    with run_lock(folder, f"sweep job {job.key}", wait=True):
+        if done.is_file():  # finished by another sweep while this one waited
+            return json.loads(done.read_text())["result"]
+        atomic_write_json(folder / "job.json", dataclasses.asdict(job))
+        result = job.function()(dict(job.config), job.seed, folder)
+        atomic_write_json(done, {"job": dataclasses.asdict(job), "result": result})
     return result
 
 
 def _run_reporting(job: Job, root: str) -> tuple[str, Any]:
-    """A worker's call: ("ok", result) or ("failed", the traceback), so one failure stops nothing."""
+    """A job in this process: ("ok", result) or ("failed", the traceback), so one failure stops nothing."""
     try:
         return "ok", run_job(job, root)
     except Exception:  # reported by name to the caller, with its traceback
         return "failed", traceback.format_exc()
+
+
+def _run_isolated(job: Job, root: str) -> tuple[str, Any]:
+    """A worker's call: the job in a child process of its own, so a job whose process dies (killed,
+    a segfault, out of memory) is reported as failed with its exit status while the worker and the
+    other jobs go on. The child's output goes to ``<job folder>/job.log``."""
+    folder = Path(root) / job.key
+    folder.mkdir(parents=True, exist_ok=True)
+    code = "import sys; from cabra_models.training.sweep import _child; _child(sys.argv[1], sys.argv[2])"
+    with open(folder / "job.log", "ab") as out:
+        proc = subprocess.run([sys.executable, "-c", code, json.dumps(dataclasses.asdict(job)), str(root)],
+                              stdout=out, stderr=subprocess.STDOUT)
+    tail = (folder / "job.log").read_text(errors="replace")[-4000:]
+    if proc.returncode == 0 and (folder / "result.json").is_file():
+        return "ok", json.loads((folder / "result.json").read_text())["result"]
+    if proc.returncode < 0:
+        how = f"its process was killed by {signal.Signals(-proc.returncode).name}"
+    else:
+        how = f"its process exited with status {proc.returncode}"
+    return "failed", f"{tail}\njob {job.key}: {how} (log: {folder / 'job.log'})"
+
+
+def _child(job_json: str, root: str) -> None:
+    """Entry point of :func:`_run_isolated`'s child process: run the job; a failure exits non-zero."""
+    run_job(Job(**json.loads(job_json)), root)
 
 
 @dataclass
@@ -213,7 +246,7 @@ def _require_dask() -> None:
 def _run_on(client, jobs: Sequence[Job], root: Path, record) -> None:
     from distributed import as_completed
 
-    futures = {client.submit(_run_reporting, job, str(root), key=f"cabra-{job.key}", pure=False): job
+    futures = {client.submit(_run_isolated, job, str(root), key=f"cabra-{job.key}", pure=False): job
                for job in jobs}
     for future in as_completed(futures):
         record(futures[future], future.result())
@@ -258,12 +291,18 @@ def demo_job(config: dict, seed: int, folder: Path) -> dict:
 
     With ``steps`` it counts that many steps, ``sleep`` seconds each, checkpointing its progress
     in ``folder/progress.json`` after every step, so an interrupted run resumes where it stopped
-    (``resumed_from`` in the result); ``fail`` raises, to show how failures are reported.
+    (``resumed_from`` in the result); ``fail`` raises, to show how failures are reported, and ``kill``
+    kills the job's own process.
     """
     import time
 
     if config.get("fail"):
         raise RuntimeError(f"demo job asked to fail (seed {seed})")
+    if config.get("kill"):  # dies as a segfault or the out-of-memory killer would end it: no exception
+        import os
+        import signal
+
+        os.kill(os.getpid(), signal.SIGKILL)
     progress = folder / "progress.json"
     start = json.loads(progress.read_text())["done"] if progress.is_file() else 0
     for step in range(start, int(config.get("steps", 0))):

@@ -23,6 +23,7 @@ import xarray as xr
 from scipy.ndimage import gaussian_filter1d, median_filter
 
 from cabra_analysis.dims import XY
+from cabra_analysis.files import checksum_file, checksum_matches, write_with_checksum
 from cabra_models.persistence.zoo import DATA_DIR
 
 __all__ = [
@@ -54,22 +55,26 @@ _RUN_ATTRS = ("command", "wall_seconds", "ran")
 
 
 def save_transfer(ds: xr.Dataset, path: str | Path = TRANSFER_FILE) -> Path:
-    """Write the dataset as compressed netCDF (h5netcdf)."""
+    """Write the dataset as compressed netCDF (h5netcdf), atomically, with its checksum beside it
+    (``<name>.sha256``, checked by :func:`load_transfer`)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     ds = ds.copy()
     for var in ds.variables.values():  # a loaded file's encodings (fixed string widths) would truncate longer names
         var.encoding = {}
     enc = {v: {"zlib": True, "complevel": 9, "shuffle": True} for v in ds.data_vars}
-    ds.to_netcdf(path, engine="h5netcdf", encoding=enc, invalid_netcdf=False)
+    write_with_checksum(path, lambda tmp: ds.to_netcdf(tmp, engine="h5netcdf", encoding=enc, invalid_netcdf=False))
     return path
 
 
 def load_transfer(path: str | Path = TRANSFER_FILE) -> xr.Dataset:
-    """The transfer dataset written by :func:`save_transfer` (loaded into memory, file closed)."""
+    """The transfer dataset written by :func:`save_transfer` (loaded into memory, file closed); a file
+    that does not match its checksum is refused (one without a checksum is read as it is)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no transfer results at {path} (make them with: {COMMAND})")
+    if checksum_matches(path) is False:
+        raise ValueError(f"transfer results {path} do not match their checksum ({checksum_file(path).name}): the "
+                         f"file is damaged or was changed by hand; restore it, or rerun the transfer ({COMMAND})")
     with xr.open_dataset(path, engine="h5netcdf") as ds:
         return ds.load()
 
