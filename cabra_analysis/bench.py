@@ -31,6 +31,8 @@ from contextlib import contextmanager, nullcontext
 from pathlib import Path
 from typing import Iterator
 
+from .files import atomic_write_text
+
 __all__ = ["config", "make_data", "run_backend", "main"]
 
 log = logging.getLogger("cabra_analysis.bench")
@@ -153,7 +155,7 @@ def _child_report(backend: str, quick: bool, seed: int, out: str) -> None:
     t1 = time.perf_counter()
     rot = float(dsa.compare(xs[0], _rotated(xs[0], seed + 1), **kw))
     rot_time = time.perf_counter() - t1
-    Path(out).write_text(json.dumps(dict(
+    atomic_write_text(out, json.dumps(dict(
         backend=backend, seconds=elapsed, compile_seconds=compile_seconds, matrix=np.asarray(D.values).tolist(),
         maxrss_mb_before=rss0 / 1024, maxrss_mb=rss1 / 1024, rotated=rot, rotated_seconds=rot_time,
     )))
@@ -285,7 +287,7 @@ def main(argv: list[str] | None = None) -> dict:
     elif not args.skip_dsa_metric:
         results["dsa-metric"] = run_backend("dsa-metric", args.quick, args.seed, args.threads)
         if args.save_dsa_metric:
-            Path(args.save_dsa_metric).write_text(json.dumps(
+            atomic_write_text(args.save_dsa_metric, json.dumps(
                 dict(setup=setup, report=results["dsa-metric"])))
     for name, r in results.items():
         log.info("%-10s  %8.2f s   peak RSS %7.0f MB (%4.0f MB after imports and data)   "

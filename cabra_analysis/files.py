@@ -32,7 +32,7 @@ from glob import escape as glob_escape
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
-__all__ = ["atomic_output", "atomic_write_bytes", "checksum_matches", "sha256_file", "write_with_checksum"]
+__all__ = ["atomic_output", "atomic_write_bytes", "atomic_write_text", "checksum_matches", "sha256_file", "write_with_checksum"]
 
 
 @contextlib.contextmanager
@@ -82,6 +82,11 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` to ``path`` so that a reader sees either the old file or the whole new one."""
     with atomic_output(path) as tmp:
         tmp.write_bytes(data)
+
+
+def atomic_write_text(path: str | os.PathLike, text: str, encoding: str = "utf-8") -> None:
+    """Write ``text`` to ``path`` atomically (see :func:`atomic_write_bytes`)."""
+    atomic_write_bytes(path, text.encode(encoding))
 
 
 def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:

@@ -46,6 +46,7 @@ import numpy as np
 import xarray as xr
 
 from cabra_analysis import dims, dsa
+from cabra_analysis.files import atomic_write_text
 from cabra_analysis.rank import effective_rank
 from cabra_analysis.subspace import subspace_overlap
 from figures.fig5_analysis import (
@@ -229,8 +230,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     stem = "fig5_sensitivity" if args.only is None else "fig5_sensitivity_" + "_".join(map(str, args.only))
     md = sensitivity_markdown(rows, _paper_row())
-    (args.out / f"{stem}.md").write_text(md + "\n")
-    (args.out / f"{stem}.json").write_text(json.dumps(rows, indent=1) + "\n")
+    atomic_write_text(args.out / f"{stem}.md", md + "\n")
+    atomic_write_text(args.out / f"{stem}.json", json.dumps(rows, indent=1) + "\n")
     sys.stdout.write(md + "\n")
     return 0
 

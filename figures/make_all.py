@@ -32,6 +32,7 @@ from typing import Sequence
 from tqdm.auto import tqdm
 from tqdm.contrib.logging import logging_redirect_tqdm
 
+from cabra_analysis.files import atomic_output, atomic_write_text
 from figures import style
 from figures.numbers import Number, build_report, format_spread, format_value, write_report
 from figures.paths import CACHE_DIR, OUT_DIR, MissingInput
@@ -250,7 +251,7 @@ def write_gallery(outcomes: Sequence[Outcome], rows: Sequence[dict], out_dir: Pa
         parts.append(f"<p><small>{o.seconds:.1f} s this run</small></p></section>")
     parts.append("</body></html>\n")
     path = out_dir / "index.html"
-    path.write_text("\n".join(parts), encoding="utf-8")
+    atomic_write_text(path, "\n".join(parts))
     return path
 
 
@@ -334,7 +335,8 @@ def write_thumbnails(outcomes: Sequence[Outcome], dest: Path, width: int = 640) 
                 im = im.convert("RGB")
                 im = im.resize((width, max(1, round(im.height * width / im.width))), Image.LANCZOS)
                 path = dest / f"{o.name}_thumb.png"
-                im.quantize(colors=64, method=Image.Quantize.MEDIANCUT).save(path, optimize=True)
+                with atomic_output(path) as tmp:
+                    im.quantize(colors=64, method=Image.Quantize.MEDIANCUT).save(tmp, format="PNG", optimize=True)
                 written.append(path)
     return written
 

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
+from cabra_analysis.files import atomic_write_text
 from figures.paths import PAPER_NUMBERS
 
 __all__ = ["Number", "build_report", "format_spread", "format_value", "load_paper_numbers", "to_markdown",
@@ -308,12 +309,12 @@ def write_report(rows: list[dict[str, Any]], out_dir: Path,
     md = out_dir / "numbers.md"
     js = out_dir / "numbers.json"
     figs = "".join(f"- {name}: {why}\n" for name, why in (status or {}).items())
-    md.write_text(
+    atomic_write_text(
+        md,
         "# Headline numbers: ours beside the paper's\n\n"
         "Written by `python -m figures.make_all`. `~` marks values the paper gives as "
         "approximate; — means the paper states no value.\n\n"
         + (f"Figures this run:\n{figs}\n" if figs else "") + to_markdown(rows) + "\n",
-        encoding="utf-8",
     )
-    js.write_text(json.dumps(rows, indent=1, ensure_ascii=False) + "\n", encoding="utf-8")
+    atomic_write_text(js, json.dumps(rows, indent=1, ensure_ascii=False) + "\n")
     return md, js

@@ -33,6 +33,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+from cabra_analysis.files import atomic_write_text
 from figures.numbers import DASH, format_spread, format_value, to_markdown
 from figures.paths import OUT_DIR, REPO_ROOT
 from figures.registry import FIGURES
@@ -139,10 +140,10 @@ def write_pages(numbers_json: Path, docs: Path = DOCS, readme: Path = REPO / "RE
     docs.mkdir(parents=True, exist_ok=True)
     if Path(numbers_json).resolve() != (docs / "numbers.json").resolve():
         shutil.copyfile(numbers_json, docs / "numbers.json")
-    (docs / "results.md").write_text(results_page(rows), encoding="utf-8")
+    atomic_write_text(docs / "results.md", results_page(rows))
     if (docs / "findings.in.md").exists():
-        (docs / "findings.md").write_text(render_template((docs / "findings.in.md").read_text(), rows), encoding="utf-8")
-    readme.write_text(update_readme(readme.read_text(), rows), encoding="utf-8")
+        atomic_write_text(docs / "findings.md", render_template((docs / "findings.in.md").read_text(), rows))
+    atomic_write_text(readme, update_readme(readme.read_text(), rows))
     return [docs / "numbers.json", docs / "results.md", docs / "findings.md", readme]
 
 

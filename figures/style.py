@@ -24,6 +24,8 @@ import matplotlib as mpl
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from cabra_analysis.files import atomic_output
+
 __all__ = [
     "BASE_COLOR",
     "DOUBLE_COLUMN",
@@ -127,6 +129,7 @@ def save(fig: Figure, out_dir: Path, stem: str, formats: Sequence[str] = FORMATS
     paths = []
     for fmt in formats:
         path = out_dir / f"{stem}.{fmt}"
-        fig.savefig(path, dpi=DPI, bbox_inches="tight", pad_inches=0.02)
+        with atomic_output(path) as tmp:  # a reader never sees half a figure
+            fig.savefig(tmp, format=fmt, dpi=DPI, bbox_inches="tight", pad_inches=0.02)
         paths.append(path)
     return paths
