@@ -268,7 +268,7 @@ def panel_target(ax: Axes, data: TransferFigureData) -> None:
 
     Examples
     --------
-    >>> fig = Figure(); panel_target(fig.add_subplot(), _example())
+    >>> fig = Figure(); panel_target(fig.add_subplot(), prepare(cache_dir=None))
     """
     path = data.target_path[_movement(data)]
     _segments(ax, path, data, lw=1.6)
@@ -282,7 +282,7 @@ def panel_loss(ax: Axes, data: TransferFigureData) -> None:
 
     Examples
     --------
-    >>> fig = Figure(); panel_loss(fig.add_subplot(), _example())
+    >>> fig = Figure(); panel_loss(fig.add_subplot(), prepare(cache_dir=None))
     """
     from cabra_models.experiments.transfer import smooth_curve
 
@@ -311,7 +311,7 @@ def panel_path(ax: Axes, data: TransferFigureData, network: str) -> None:
 
     Examples
     --------
-    >>> fig = Figure(); panel_path(fig.add_subplot(), _example(), "student")
+    >>> fig = Figure(); panel_path(fig.add_subplot(), prepare(cache_dir=None), "student")
     """
     i = data.networks.index(network)
     s = data.shown_seed[network]
@@ -329,7 +329,7 @@ def panel_policy(ax: Axes, data: TransferFigureData, network: str) -> None:
 
     Examples
     --------
-    >>> fig = Figure(); _ = panel_policy(fig.add_subplot(), _example(), "teacher")
+    >>> fig = Figure(); _ = panel_policy(fig.add_subplot(), prepare(cache_dir=None), "teacher")
     """
     i = data.networks.index(network)
     w = data.weights[i, data.shown_seed[network]]  # (L, K)
@@ -351,7 +351,7 @@ def draw(data: TransferFigureData) -> Figure:
 
     Examples
     --------
-    >>> len(draw(_example()).axes)
+    >>> len(draw(prepare(cache_dir=None)).axes)
     7
     """
     with style.figure_style():
@@ -432,28 +432,8 @@ def numbers(data: TransferFigureData) -> list[Number]:
 
     Examples
     --------
-    >>> [n.paper_id for n in numbers(_example())][:2]
+    >>> [n.paper_id for n in numbers(prepare(cache_dir=None))][:2]
     ['transfer_twopetal_teacher', 'transfer_twopetal_student']
     """
     return transfer_numbers(data, NAME, {"teacher_final": "transfer_twopetal_teacher",
                                          "student_final": "transfer_twopetal_student", "ratio_final": None})
-
-
-def _example(variant: str = "soft") -> TransferFigureData:
-    """A small synthetic stand-in (for the docstring examples): random policies and noisy paths."""
-    from cabra_models.plant.tasks import ood_batch
-
-    rng = np.random.default_rng(0)
-    batch = ood_batch("two_petal", [0.0])
-    goal = batch.target[0].numpy().astype(np.float64)
-    L, go, T = batch.n_steps, batch.go_step, batch.movement_steps
-    nets = ["teacher", "student"]
-    loss = np.exp(-np.linspace(0, 2, 21))[None, None] * rng.uniform(0.5, 1.5, (2, 3, 1)) * 0.05
-    hand = goal[None, None] + rng.normal(0, 0.005, (2, 3, L + 1, 2))
-    w = rng.dirichlet(np.ones(10) * 0.3, size=(2, 3, L))
-    if variant == "hard":
-        w = np.eye(10)[w.argmax(-1)]
-    bounds = [go + 50 * k for k in range(5)]
-    return TransferFigureData("two_petal", variant, nets, goal, loss, hand, w, go, T, bounds,
-                              {"teacher": 0, "student": 0},
-                              _summary(loss, hand, w, goal, nets, go, T, bounds))

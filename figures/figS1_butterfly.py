@@ -9,8 +9,7 @@ D (final policies). Reads the shipped ``data/transfer/transfer.nc``
 
 Examples
 --------
->>> from figures.fig6_transfer import _example
->>> [n.paper_id for n in numbers(_example())][:3]
+>>> [n.paper_id for n in numbers(prepare(cache_dir=None))][:3]
 ['transfer_butterfly_teacher', 'transfer_butterfly_student', 'butterfly_gap_ratio']
 """
 

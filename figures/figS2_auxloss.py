@@ -31,7 +31,7 @@ Choices where the paper is silent
 
 Examples
 --------
->>> len(draw(_example()).axes)
+>>> len(draw(prepare(cache_dir=None)).axes)
 10
 """
 
@@ -125,8 +125,8 @@ def draw(data: S2Data) -> Figure:
 
     Examples
     --------
-    >>> [ax.get_title() for ax in draw(_example()).axes][:2]
-    ['two-petal (teacher 0.040 m)', 'full (shipped), 6,750 it.: 0.007 m']
+    >>> [ax.get_title().split(" (")[0] for ax in draw(prepare(cache_dir=None)).axes][:2]
+    ['two-petal', 'full']
     """
     with style.figure_style():
         fig = Figure(figsize=(style.DOUBLE_COLUMN, 3.8))
@@ -160,7 +160,7 @@ def numbers(data: S2Data) -> list[Number]:
 
     Examples
     --------
-    >>> [n.paper_id for n in numbers(_example())][:2]
+    >>> [n.paper_id for n in numbers(prepare(cache_dir=None))][:2]
     ['ablation_full_twopetal', None]
     """
     out = []
@@ -185,27 +185,3 @@ def numbers(data: S2Data) -> list[Number]:
                               f"{target}, {label}: movement steps on which one code holds >= 0.5 of the weight",
                               s[f"{net}_dominant_fraction"], "fraction"))
     return out
-
-
-def _example() -> S2Data:
-    """Stand-in data: Figure 6's example, the student relabelled as each configuration."""
-    import dataclasses
-
-    from figures.fig6_transfer import _example as fig6_example
-
-    base = fig6_example()
-    base.summary["teacher_final"] = 0.04
-    relabel = {}
-    for net, *_ in CONFIGS:
-        if net == "student":
-            continue
-        s = dict(base.summary, **{f"{net}_{k[len('student_'):]}": v for k, v in base.summary.items()
-                                  if k.startswith("student_")})
-        s[f"{net}_final"] = 0.01
-        relabel[net] = s
-    nets = list(relabel)
-    pick = [1] * len(nets)  # the student's runs, once per ablation
-    abl = dataclasses.replace(base, networks=nets, loss=base.loss[pick], hand=base.hand[pick],
-                              weights=base.weights[pick], shown_seed={n: base.shown_seed["student"] for n in nets},
-                              summary={k: v for n in nets for k, v in relabel[n].items()})
-    return S2Data({t: base for t in TARGETS}, {t: abl for t in TARGETS})

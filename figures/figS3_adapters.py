@@ -31,7 +31,7 @@ Choices where the paper is silent
 
 Examples
 --------
->>> len(draw(_example()).axes)
+>>> len(draw(prepare(cache_dir=None)).axes)
 2
 """
 
@@ -106,7 +106,7 @@ def panel_curves(ax: Axes, data: S3Data) -> None:
 
     Examples
     --------
-    >>> fig = Figure(); panel_curves(fig.add_subplot(), _example())
+    >>> fig = Figure(); panel_curves(fig.add_subplot(), prepare(cache_dir=None))
     """
     colors = dict(zip(LABELS, style.motif_colors(len(LABELS))))
     for name, curve in data.curve.items():
@@ -128,7 +128,7 @@ def panel_final(ax: Axes, data: S3Data) -> None:
 
     Examples
     --------
-    >>> fig = Figure(); panel_final(fig.add_subplot(), _example())
+    >>> fig = Figure(); panel_final(fig.add_subplot(), prepare(cache_dir=None))
     """
     colors = dict(zip(LABELS, style.motif_colors(len(LABELS))))
     names = list(data.final)
@@ -167,7 +167,7 @@ def numbers(data: S3Data) -> list[Number]:
 
     Examples
     --------
-    >>> [n.id for n in numbers(_example())][:2]
+    >>> [n.id for n in numbers(prepare(cache_dir=None))][:2]
     ['figS3_shipped_heldout_mean', 'figS3_shipped_heldout_worst']
     """
     out = []
@@ -190,14 +190,3 @@ def numbers(data: S3Data) -> list[Number]:
                           "K = 1 and no adapters fail to learn the suite (some task above 1e-2 m at the end)",
                           float(failed), "1 = supported", note=f"worst task {worst}"))
     return out
-
-
-def _example() -> S3Data:
-    """Stand-in data (docs and tests)."""
-    tasks = ["FullReach", "FullCircleClk", "FullCircleCClk", "Figure8", "Figure8Inv"]
-    its = np.arange(250, 2000, 250)
-    curves = {"shipped": 0.04 * 0.7 ** np.arange(7), "one-adapter": 0.08 * 0.95 ** np.arange(7)}
-    return S3Data(tasks, {k: its for k in curves}, curves,
-                  {k: {t: float(v[-1]) * (1 + 0.1 * i) for i, t in enumerate(tasks)} for k, v in curves.items()},
-                  missing={"no-adapters": "python -m cabra_models sweep --recipes no-adapters ..."},
-                  floor={t: 0.05 for t in tasks})

@@ -13,8 +13,7 @@ seed, then averaged over the 5 seeds; the rest as Figure 6.
 
 Examples
 --------
->>> from figures.fig6_transfer import _example
->>> [n.paper_id for n in numbers(_example("hard"))][:2]
+>>> [n.paper_id for n in numbers(prepare(cache_dir=None))][:2]
 ['hard_transfer_teacher_last50', 'hard_transfer_student_last50']
 """
 
