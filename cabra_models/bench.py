@@ -9,7 +9,8 @@
     motornet 0.3.0 against our arm on the same work in one run: batch 32, 200 steps of random
     excitations, forward + backward of a hand loss, 2 threads; prints both times and the ratio,
     for our fused rollout and our per-step closed-loop path, and the forward-only rollout time.
-    motornet comes with the ``test`` extra (``pip install -e .[test]``).
+    motornet (GPL-3.0, never a dependency of the library) comes with the ``bench`` and ``test``
+    extras (``pip install -e .[bench]``); without it the plant benchmark says so and times ours alone.
 
 ``python -m cabra_models.bench student``
     one student training iteration (encoder, closed-loop decoder, losses, backward, Adam step) at
@@ -339,7 +340,7 @@ def _report_plant(res: dict[str, tuple[float, float]], batch: int, steps: int, t
     ]
     for label, key, base in rows:
         if key not in res:
-            print(f"  {label:<42} (motornet not installed)")
+            print(f"  {label:<42} (motornet not installed: pip install -e \".[bench]\")")
             continue
         best, median = res[key]
         ratio = f"   {base[0] / best:7.1f}x faster than motornet" if base else ""
