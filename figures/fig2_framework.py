@@ -73,7 +73,7 @@ log = logging.getLogger(__name__)
 NAME = "fig2"
 CACHE_VERSION = 1  # bump when compute() changes what it returns for the same inputs
 SHORT = {"FullReach": "Reach", "FullCircleClk": "CW", "FullCircleCClk": "CCW", "Figure8": "F8", "Figure8Inv": "F8Inv"}
-INPUT_COMMAND = "shipped with the repository (python -m cabra_models ship-student runs/student/best.pt)"
+INPUT_COMMAND = "shipped with the repository (python -m cabra_models ship-student runs/student/best.pt --dest data/student)"
 
 
 @dataclass(frozen=True)

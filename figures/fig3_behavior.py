@@ -73,7 +73,7 @@ NAME = "fig3"
 CACHE_VERSION = 1  # bump when compute() changes what it returns for the same inputs
 SHORT = {"FullReach": "Reach", "FullCircleClk": "Circle CW", "FullCircleCClk": "Circle CCW", "Figure8": "Figure-8",
          "Figure8Inv": "Figure-8 Inv."}
-INPUT_COMMAND = "shipped with the repository (python -m cabra_models ship-student runs/student/best.pt)"
+INPUT_COMMAND = "shipped with the repository (python -m cabra_models ship-student runs/student/best.pt --dest data/student)"
 
 
 @dataclass(frozen=True)

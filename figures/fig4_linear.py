@@ -96,7 +96,7 @@ RANK_VARIANTS: tuple[tuple[str, str, dict], ...] = (
     ("uncentred_all_steps_htilde", r"$\tilde h_t$", dict(state="hidden", epoch=None, center=False, active_only=True,
                                                           adapters="used", time_stride=1)),
 )
-INPUT_COMMAND = "shipped with the repository (python -m cabra_models ship-student runs/student/best.pt)"
+INPUT_COMMAND = "shipped with the repository (python -m cabra_models ship-student runs/student/best.pt --dest data/student)"
 
 
 @dataclass(frozen=True)

@@ -90,7 +90,8 @@ def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False) -> S3Data
         if name not in folders:
             if name in ABLATIONS:
                 data.missing[name] = (f"python -m cabra_models sweep --recipes {name} --seeds 0 --root "
-                                      f"runs/sweeps/ablations, then ship-student --half --no-snapshots")
+                                      f"runs/sweeps/ablations, then ship-student <its checkpoint> --dest data/ablations/{name} "
+                                      f"--half --no-snapshots")
             continue
         history = json.loads(shipped_file(folders[name], "history.json").read_text())
         info = json.loads(shipped_file(folders[name], "config.json").read_text())

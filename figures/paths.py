@@ -62,10 +62,10 @@ class MissingInput(FileNotFoundError):
     Examples
     --------
     >>> err = MissingInput("data/student/weights.safetensors",
-    ...                    "python -m cabra_models ship-student runs/student/best.pt")
+    ...                    "python -m cabra_models ship-student runs/student/best.pt --dest data/student")
     >>> print(err)  # doctest: +NORMALIZE_WHITESPACE
     missing input data/student/weights.safetensors
-    (make it with: python -m cabra_models ship-student runs/student/best.pt)
+    (make it with: python -m cabra_models ship-student runs/student/best.pt --dest data/student)
     """
 
     def __init__(self, path: str | Path, command: str) -> None:

@@ -22,7 +22,7 @@ Adding a figure is one module plus one line in :data:`FIGURES` below::
     def prepare(cache_dir=None, refresh=False):
         path = require(DATA_DIR / "student" / "weights.safetensors",   # the shipped student
                        "python -m cabra_models train-student --out runs/student && "
-                       "python -m cabra_models ship-student runs/student/best.pt")
+                       "python -m cabra_models ship-student runs/student/best.pt --dest data/student")
         ...                         # compute, cache under cache_dir, return a dataclass
     def draw(data): ...             # Figure with panel functions
     def numbers(data):

@@ -57,8 +57,8 @@ CACHE_VERSION = 1  # bump when shipped_rollouts() changes what it stores for the
 NETWORKS = ("teacher", "student")
 #: what the student's cached rollouts keep (h~_t, h_t and the small variables)
 STUDENT_VARIABLES = ("hidden", "core", "hand", "teacher_hand", "target", "excitation")
-TEACHER_COMMAND = "python -m cabra_models ship-teacher runs/teacher/best.pt"
-STUDENT_COMMAND = "python -m cabra_models ship-student runs/student/best.pt"
+TEACHER_COMMAND = "python -m cabra_models ship-teacher runs/teacher/best.pt --dest data/teacher"
+STUDENT_COMMAND = "python -m cabra_models ship-student runs/student/best.pt --dest data/student"
 
 
 class StaleInput(MissingInput):

@@ -131,7 +131,7 @@ def test_make_all_reports_missing_input_and_renders_the_rest(monkeypatch, tmp_pa
                                                               caplog):
     def prepare(cache_dir=None, refresh=False):
         require(tmp_path / "data" / "student" / "weights.safetensors",
-                "python -m cabra_models ship-student runs/student/best.pt")
+                "python -m cabra_models ship-student runs/student/best.pt --dest data/student")
 
     fake = _fake_module(monkeypatch, "fake_figures.figX", prepare)
     specs = [fake, registry.select(["fig1"])[0]]
@@ -147,7 +147,7 @@ def test_make_all_reports_missing_input_and_renders_the_rest(monkeypatch, tmp_pa
     assert not list(out.glob("figX.*"))
     text = caplog.text
     assert "figX" in text and "student/weights.safetensors" in text
-    assert "python -m cabra_models ship-student runs/student/best.pt" in text
+    assert "python -m cabra_models ship-student runs/student/best.pt --dest data/student" in text
     rows = json.loads((out / "numbers.json").read_text())
     assert any(r["id"] == "fig1_placement_error_motif1" and r["ours"] <= 1e-9 for r in rows)
 

@@ -256,3 +256,12 @@ def test_teacher_training_leaves_the_global_generator_alone(tmp_path):
     cfg = TrainConfig(iterations=1, warm_iterations=0, batch_size=2, eval_every=0, log_every=1)
     train_teacher(tmp_path / "run", TeacherConfig(n_hidden=8), cfg, progress=False)
     assert torch.equal(torch.random.get_rng_state(), before)
+
+
+def test_cli_ship_writes_into_a_model_folder_only_when_it_is_named(tmp_path, capsys):
+    from cabra_models.cli import main
+
+    for command in ("ship-teacher", "ship-student"):
+        with pytest.raises(SystemExit):
+            main(["-q", command, str(tmp_path / "best.pt")])
+        assert "the following arguments are required: --dest" in capsys.readouterr().err

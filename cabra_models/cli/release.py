@@ -12,12 +12,15 @@ __all__ = ["add_parsers", "COMMANDS"]
 
 
 def add_parsers(sub, common: argparse.ArgumentParser) -> None:
-    p = sub.add_parser("ship-teacher", help="export a training checkpoint to data/teacher", parents=[common])
+    p = sub.add_parser("ship-teacher", help="export a training checkpoint to a model folder", parents=[common])
     p.add_argument("checkpoint", type=Path)
-    p.add_argument("--dest", type=Path, default=TEACHER_DIR, help="model folder to write (default: data/teacher)")
-    p = sub.add_parser("ship-student", help="export a student training checkpoint to data/student", parents=[common])
+    p.add_argument("--dest", type=Path, required=True,
+                   help=f"model folder to write, named every time (the shipped teacher is {_shown(TEACHER_DIR)})")
+    p = sub.add_parser("ship-student", help="export a student training checkpoint to a model folder",
+                       parents=[common])
     p.add_argument("checkpoint", type=Path)
-    p.add_argument("--dest", type=Path, default=STUDENT_DIR, help="model folder to write (default: data/student)")
+    p.add_argument("--dest", type=Path, required=True,
+                   help=f"model folder to write, named every time (the shipped student is {_shown(STUDENT_DIR)})")
     p.add_argument("--half", action="store_true",
                    help=f"float16 weights, unless that moves a task's held-out hand L1 by more than "
                         f"{FLOAT16_TOLERANCE:g} m")
@@ -27,6 +30,13 @@ def add_parsers(sub, common: argparse.ArgumentParser) -> None:
     p.add_argument("--no-snapshots", action="store_true",
                    help="leave the run's weight snapshots out (extra seeds and ablations: their Figure 4 "
                         "quantities are in the history)")
+
+
+def _shown(path: Path) -> str:
+    try:
+        return str(path.relative_to(Path.cwd()))
+    except ValueError:
+        return str(path)
 
 
 def run_ship_teacher(parser, args, argv) -> int:
