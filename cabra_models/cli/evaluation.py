@@ -44,7 +44,7 @@ def add_parsers(sub, common: argparse.ArgumentParser) -> None:
 
 def eval_teacher(parser, args, argv) -> int:
     log.info("evaluating the teacher on the held-out conditions (10 speeds x 32 directions x 10 tasks) ...")
-    ev = evaluate_teacher(teacher_from(args.checkpoint))
+    ev = evaluate_teacher(teacher_from(args.checkpoint), progress=not args.quiet)
     _print_teacher(ev)
     if args.compare_shipped:
         shipped = shipped_info(TEACHER_DIR)["evaluation"]
@@ -61,7 +61,7 @@ def eval_student(parser, args, argv) -> int:
     else:
         heldout = record_demonstrations(teacher_from(args.teacher), delays=DELAYS,
                                         directions=direction_grid("test"), seed=1)
-    ev = evaluate_student(student, heldout)
+    ev = evaluate_student(student, heldout, progress=not args.quiet)
     _print_student(ev)
     if args.compare_shipped:
         shipped = shipped_info(STUDENT_DIR)["evaluation"]["tasks"]

@@ -20,6 +20,7 @@ from typing import Mapping
 
 import numpy as np
 import torch
+from tqdm.auto import tqdm
 
 from cabra_models.experiments.rollout import (
     batch_from_demonstrations,
@@ -39,9 +40,11 @@ EXT, RET = "ext", "ret"  # dimension names of the forced-code table
 
 
 @torch.no_grad()
-def evaluate_teacher(teacher: Teacher, tasks=TASK_NAMES, seed: int = 1234) -> dict[str, dict[str, float]]:
+def evaluate_teacher(teacher: Teacher, tasks=TASK_NAMES, seed: int = 1234, *,
+                     progress: bool = False) -> dict[str, dict[str, float]]:
     """Hand L1 (m) per task on the held-out conditions (10 test speeds x 32 directions, random
     delay per batch, no noise): over the whole trial, and over the movement + hold epochs.
+    ``progress``: a progress bar over the tasks.
 
     Example
     -------
@@ -51,7 +54,7 @@ def evaluate_teacher(teacher: Teacher, tasks=TASK_NAMES, seed: int = 1234) -> di
     ['movement_hold', 'whole']
     """
     results: dict[str, dict[str, float]] = {}
-    for task in tasks:
+    for task in tqdm(tasks, desc="teacher evaluation", unit="task", disable=not progress, dynamic_ncols=True):
         whole, moving = [], []
         rng = np.random.default_rng([seed, TASK_NAMES.index(task)])  # each task's delays on its own
         for batch in eval_batches([task], seed=rng):
@@ -70,7 +73,7 @@ def summarise_teacher(ev: Mapping[str, Mapping[str, float]]) -> dict[str, float]
 
 
 @torch.no_grad()
-def evaluate_student(student: Student, demos: Mapping, *, record: bool = False) -> dict:
+def evaluate_student(student: Student, demos: Mapping, *, record: bool = False, progress: bool = False) -> dict:
     """Held-out hand L1 to the teacher per task, with the encoder's natural (argmax) codes and boundary.
 
     Parameters
@@ -79,6 +82,8 @@ def evaluate_student(student: Student, demos: Mapping, *, record: bool = False) 
         Held-out demonstrations (e.g. the 32 test directions at every delay).
     record : bool
         Also return the decoder's core states and codes (``"rollouts"``), for :func:`adapter_ranks`.
+    progress : bool
+        A progress bar over the delays.
 
     Returns
     -------
@@ -103,7 +108,8 @@ def evaluate_student(student: Student, demos: Mapping, *, record: bool = False) 
     pairs: dict[int, list] = {}
     shift: dict[int, list] = {}
     rollouts = []
-    for D, group in group_by_delay(demos).items():
+    for D, group in tqdm(group_by_delay(demos).items(), desc="student evaluation", unit="delay",
+                         disable=not progress, dynamic_ncols=True):
         batch = batch_from_demonstrations(group)
         enc = student.encode(batch.obs, batch.excitation, hard=True)
         dec = student.decode(batch.cues, enc.z, enc.sigma, record_core=record)
