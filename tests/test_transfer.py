@@ -398,3 +398,23 @@ def test_drop_networks_keeps_the_others_and_their_parts():
     assert json.loads(kept.attrs["parts"]) == [recorded[0], unknown]  # what cannot be told to be the student's stays
     with pytest.raises(ValueError, match="no runs"):
         tr.drop_networks(kept, ["teacher"])
+
+
+def test_the_transfer_report_holds_every_part_of_the_shipped_results():
+    from cabra_models.experiments.transfer import (
+        TRANSFER_FILE,
+        format_transfer_report,
+        load_transfer,
+        recorded_parts,
+        summarise,
+    )
+
+    ds = load_transfer(TRANSFER_FILE)
+    text = format_transfer_report(ds)
+    table = summarise(ds)
+    for (target, variant), entry in table.items():
+        row = entry["final"]
+        assert f"{target:<10} {variant:<8} {'final':<8}" in text
+        assert f"{row['teacher'][0]:>8.4f} +- {row['teacher'][1]:.4f}" in text
+    timed = [part for part in recorded_parts(ds.attrs) if "wall_seconds" in part]
+    assert "seconds per optimisation step" in text and text.count("wall time") == len(timed)

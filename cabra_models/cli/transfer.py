@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 import time
 from pathlib import Path
 
@@ -12,14 +11,13 @@ from cabra_models.experiments.transfer import (
     TRANSFER_FILE,
     TransferConfig,
     drop_networks,
+    format_transfer_report,
     load_transfer,
     merge_conflict,
     merge_transfer,
-    recorded_parts,
     run_identity,
     run_transfer,
     save_transfer,
-    summarise,
 )
 from cabra_models.persistence.zoo import STUDENT_DIR, shipped_info
 from cabra_models.runtime import torch_settings
@@ -58,7 +56,7 @@ def add_parsers(sub, common: argparse.ArgumentParser) -> None:
 
 def run(parser, args, argv: list[str]) -> int:
     if args.print_only:
-        _print_transfer(load_transfer(args.out))
+        print(format_transfer_report(load_transfer(args.out)))
         return 0
     config = build_config(parser, TransferConfig, config_values(TransferConfig, args))
     if args.seeds < 1:
@@ -88,7 +86,7 @@ def run(parser, args, argv: list[str]) -> int:
     if previous is not None:
         ds = merge_transfer(previous, ds)
     print(save_transfer(ds, args.out))
-    _print_transfer(ds)
+    print(format_transfer_report(ds))
     return 0
 
 
@@ -109,30 +107,6 @@ def _appending_to(parser, args, config, networks):
         parser.error(f"--append: the results in {args.out} cannot take these runs: {conflict}"
                      + (" (add --replace)" if "re-shipped" in conflict else ""))
     return previous
-
-
-def _print_transfer(ds) -> None:
-    table = summarise(ds)
-    nets = ds.network.values.tolist()
-    print(f"\nhand L1 (m), mean +- std over {ds.sizes['seed']} seeds (final, last50, best: whole trial; "
-          f"movement: the final policy over the movement only)")
-    head = f"{'target':<10} {'variant':<8} {'metric':<8}" + "".join(f" {n:>17}" for n in nets)
-    print(head + (f" {'teacher/student':>16}" if len(nets) == 2 else ""))
-    for (target, variant), entry in table.items():
-        for metric in (("final", "movement") if variant == "soft" else ("final", "last50", "best", "movement")):
-            row = entry[metric]
-            line = f"{target:<10} {variant:<8} {metric:<8}" + "".join(
-                f" {row[n][0]:>8.4f} +- {row[n][1]:.4f}" if n in row else f" {'-':>17}" for n in nets)
-            print(line + (f" {row['ratio']:>16.2f}" if "ratio" in row else ""))
-    sec = ds["seconds_per_step"]
-    print(f"\nseconds per optimisation step ({ds.sizes['seed']} seeds as one batch):")
-    for n in nets:
-        per = {f"{t}/{v}": float(sec.sel(network=n, target=t, variant=v)) for t in ds.target.values.tolist()
-               for v in ds.variant.values.tolist()}
-        print(f"  {n}: " + ", ".join(f"{k} {x:.3f}" for k, x in per.items() if not math.isnan(x)))
-    for part in recorded_parts(ds.attrs):
-        if "wall_seconds" in part:
-            print(f"wall time {part['wall_seconds']:.0f} s: {part.get('command', '')}")
 
 
 def _run(parser, args, argv) -> int:

@@ -15,6 +15,7 @@ each one's record is kept in ``attrs["parts"]`` (:func:`recorded_parts`).
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
@@ -32,6 +33,7 @@ __all__ = [
     "TRANSFER_DIR",
     "TRANSFER_FILE",
     "drop_networks",
+    "format_transfer_report",
     "load_transfer",
     "merge_conflict",
     "merge_transfer",
@@ -226,3 +228,31 @@ def summarise(ds: xr.Dataset) -> dict:
                 entry[m] = row
             out[target, variant] = entry
     return out
+
+
+def format_transfer_report(ds: xr.Dataset) -> str:
+    """The transfer results as a text report: per target and variant, each network's hand L1 (mean +-
+    std over seeds; final, last50, best and movement), the teacher/student ratio, the seconds per
+    optimisation step, and each recorded part's wall time and command (what ``transfer`` prints)."""
+    table = summarise(ds)
+    nets = ds.network.values.tolist()
+    lines = [f"\nhand L1 (m), mean +- std over {ds.sizes['seed']} seeds (final, last50, best: whole trial; "
+             f"movement: the final policy over the movement only)"]
+    head = f"{'target':<10} {'variant':<8} {'metric':<8}" + "".join(f" {n:>17}" for n in nets)
+    lines.append(head + (f" {'teacher/student':>16}" if len(nets) == 2 else ""))
+    for (target, variant), entry in table.items():
+        for metric in (("final", "movement") if variant == "soft" else ("final", "last50", "best", "movement")):
+            row = entry[metric]
+            line = f"{target:<10} {variant:<8} {metric:<8}" + "".join(
+                f" {row[n][0]:>8.4f} +- {row[n][1]:.4f}" if n in row else f" {'-':>17}" for n in nets)
+            lines.append(line + (f" {row['ratio']:>16.2f}" if "ratio" in row else ""))
+    sec = ds["seconds_per_step"]
+    lines.append(f"\nseconds per optimisation step ({ds.sizes['seed']} seeds as one batch):")
+    for n in nets:
+        per = {f"{t}/{v}": float(sec.sel(network=n, target=t, variant=v)) for t in ds.target.values.tolist()
+               for v in ds.variant.values.tolist()}
+        lines.append(f"  {n}: " + ", ".join(f"{k} {x:.3f}" for k, x in per.items() if not math.isnan(x)))
+    for part in recorded_parts(ds.attrs):
+        if "wall_seconds" in part:
+            lines.append(f"wall time {part['wall_seconds']:.0f} s: {part.get('command', '')}")
+    return "\n".join(lines)
