@@ -269,6 +269,14 @@ def test_resume_equals_uninterrupted(tmp_path, demos):
                                                                                "iter_000006.safetensors"]
     rebuilt = load_student_checkpoint(tmp_path / "a" / "checkpoint.pt")
     assert rebuilt.config == TINY
+    # a run's snapshot loads as the student it was (the transfer CLI's --student takes the file)
+    from cabra_models.cli.models import student_from
+
+    at6 = student_from(tmp_path / "a" / "snapshots" / "iter_000006.safetensors")
+    assert at6.config == TINY and all(torch.equal(v, w) for v, w in zip(at6.state_dict().values(),
+                                                                       full.state_dict().values()))
+    with pytest.raises(ValueError, match="expected a weight snapshot"):
+        student_from(tmp_path / "a" / "weights.safetensors")
     # the input statistics come from the training demonstrations and travel with the weights
     obs = torch.cat([d.obs.reshape(-1, 18) for d in demos.values()])
     torch.testing.assert_close(rebuilt.input_shift[:18], obs.mean(0), atol=1e-5, rtol=1e-5)

@@ -7,6 +7,7 @@ from pathlib import Path
 from cabra_models.networks.student import Student
 from cabra_models.networks.teacher import Teacher
 from cabra_models.persistence.zoo import (
+    load_snapshot_file,
     load_student,
     load_student_checkpoint,
     load_teacher,
@@ -24,7 +25,12 @@ def teacher_from(path: Path | None) -> Teacher:
 
 
 def student_from(path: Path | None) -> Student:
-    """The shipped student, a shipped student's folder (``data/student/seeds/seed1``) or a training checkpoint."""
+    """The shipped student, a shipped student's folder (``data/student/seeds/seed1``), a training
+    checkpoint, or a weight snapshot of either (``<folder>/snapshots/iter_XXXXXX.safetensors``)."""
     if path is None:
         return load_student()
-    return load_student(path) if Path(path).is_dir() else load_student_checkpoint(path)
+    if Path(path).is_dir():
+        return load_student(path)
+    if Path(path).suffix == ".safetensors":
+        return load_snapshot_file(path)
+    return load_student_checkpoint(path)

@@ -32,8 +32,9 @@ from cabra_models.persistence.checkpoint import (
 from cabra_models.runtime import rng_preserved
 
 __all__ = ["ABLATIONS_DIR", "DATA_DIR", "STUDENT_DIR", "TEACHER_DIR", "ablation_names", "load_ablation",
-           "load_student", "load_student_checkpoint", "load_student_seed", "load_student_snapshot", "load_teacher",
-           "load_teacher_checkpoint", "shipped_info", "student_seeds", "student_snapshots"]
+           "load_snapshot_file", "load_student", "load_student_checkpoint", "load_student_seed",
+           "load_student_snapshot", "load_teacher", "load_teacher_checkpoint", "shipped_info", "student_seeds",
+           "student_snapshots"]
 
 
 
@@ -128,6 +129,40 @@ def load_student_snapshot(iteration: int, folder: str | Path = STUDENT_DIR):
     weights = {k: v.to(torch.float32) if v.is_floating_point() else v for k, v in load_file(str(path)).items()}
     with rng_preserved():
         student = Student(StudentConfig(**info["config"]))
+    student = load_weights(student, weights, path)
+    student.eval()
+    return student
+
+
+def load_snapshot_file(path: str | Path):
+    """The student at one weight snapshot file, ``<folder>/snapshots/iter_XXXXXX.safetensors``, of a
+    shipped student (checked against its ``snapshots.json``) or of a training run (its config from the
+    run's ``config.json``; the file is the run's own, unverified).
+
+    Example
+    -------
+    >>> snap = ABLATIONS_DIR / "no-diayn" / "snapshots" / "iter_001000.safetensors"
+    >>> load_snapshot_file(snap).config.diayn
+    0.0
+    """
+    path = Path(path)
+    folder = path.parent.parent
+    if path.parent.name != "snapshots" or not path.name.startswith("iter_") or path.suffix != ".safetensors":
+        raise ValueError(f"{path}: expected a weight snapshot <folder>/snapshots/iter_XXXXXX.safetensors")
+    if not path.is_file():
+        raise FileNotFoundError(f"no snapshot at {path}")
+    iteration = int(path.stem.split("_")[1])
+    if (folder / "snapshots.json").is_file():
+        return load_student_snapshot(iteration, folder)
+    run_config = folder / "config.json"
+    if not run_config.is_file():
+        raise FileNotFoundError(f"{path}: its run folder {folder} has no config.json to build the student from")
+    stored = json.loads(run_config.read_text())
+    if stored.get("kind") != "student":
+        raise CheckpointError(f"{run_config} is a {stored.get('kind')!r} run, not a student's")
+    weights = {k: v.to(torch.float32) if v.is_floating_point() else v for k, v in load_file(str(path)).items()}
+    with rng_preserved():
+        student = Student(StudentConfig(**stored["model"]))
     student = load_weights(student, weights, path)
     student.eval()
     return student

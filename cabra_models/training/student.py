@@ -24,6 +24,7 @@ from typing import Mapping
 import numpy as np
 import torch
 
+from cabra_analysis.files import atomic_output
 from cabra_models.experiments.evaluate import adapter_ranks, evaluate_student
 from cabra_models.experiments.rollout import (
     batch_from_demonstrations,
@@ -166,8 +167,8 @@ class StudentJob(JobBase):
             from safetensors.torch import save_file
 
             snap = out_dir / "snapshots" / f"iter_{done:06d}.safetensors"
-            snap.parent.mkdir(exist_ok=True)
-            save_file({k: v.detach().contiguous() for k, v in student.state_dict().items()}, str(snap))
+            with atomic_output(snap) as tmp:
+                save_file({k: v.detach().contiguous() for k, v in student.state_dict().items()}, str(tmp))
             if snap.name not in history["snapshots"]:
                 history["snapshots"].append(snap.name)
 
