@@ -59,10 +59,11 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from cabra_models.experiments.transfer.results import TRANSFER_FILE
 from cabra_models.plant.tasks import OOD_SEGMENT_STEPS
 from figures import style
 from figures.numbers import Number
-from figures.paths import CACHE_DIR, DATA_DIR, MissingInput, cache_file, load_verified, require, save_verified
+from figures.paths import CACHE_DIR, MissingInput, cache_file, load_verified, require, save_verified
 
 __all__ = ["TransferFigureData", "draw", "load_transfer_figure", "mixing_stats", "numbers", "panel_loss",
            "panel_path", "panel_policy", "panel_target", "prepare", "transfer_numbers"]
@@ -70,7 +71,6 @@ __all__ = ["TransferFigureData", "draw", "load_transfer_figure", "mixing_stats",
 log = logging.getLogger(__name__)
 NAME = "fig6"
 CACHE_VERSION = 1
-TRANSFER_FILE = DATA_DIR / "transfer" / "transfer.nc"
 COMMAND = "python -m cabra_models transfer --out data/transfer/transfer.nc"
 NETWORK_COLORS = {"teacher": "0.35", "student": "#0072B2"}
 RULE_LABELS = ("HReach", "HCW", "HCCW", "Sin", "SinInv", "Reach", "CW", "CCW", "F8", "F8Inv")

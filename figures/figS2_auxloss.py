@@ -45,6 +45,7 @@ from pathlib import Path
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from cabra_models.experiments.transfer.results import ABLATION_TRANSFER_FILE
 from figures import style
 from figures.fig6_transfer import (
     NETWORK_COLORS,
@@ -57,13 +58,12 @@ from figures.fig6_transfer import (
     panel_target,
 )
 from figures.numbers import Number
-from figures.paths import CACHE_DIR, DATA_DIR, MissingInput
+from figures.paths import CACHE_DIR, MissingInput
 
 __all__ = ["ABLATION_TRANSFER_FILE", "CONFIGS", "S2Data", "draw", "numbers", "prepare"]
 
 log = logging.getLogger(__name__)
 NAME = "figS2"
-ABLATION_TRANSFER_FILE = DATA_DIR / "transfer" / "ablations.nc"
 TARGETS = ("two_petal", "butterfly")
 #: (network in the transfer results, label, the paper's name, paper id stem or None)
 CONFIGS = (("student", "full (shipped), 6,750 it.", "full", "ablation_full"),

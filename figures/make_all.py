@@ -148,7 +148,8 @@ def _inline(text: str) -> str:
 
 def caption_html(doc: str) -> str:
     """A figure module's docstring, up to its Examples, as HTML: the first line as the lead,
-    underlined headings, ``- `` lists, and panel entries (a short line, then indented text).
+    underlined headings, lists (lines that start with ``-``), and panel entries (a short line,
+    then indented text).
 
     Examples
     --------

@@ -42,6 +42,7 @@ import xarray as xr
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from cabra_models.experiments.transfer.results import SEED_TRANSFER_FILE
 from figures import style
 from figures.numbers import Number, load_paper_numbers
 from figures.paths import CACHE_DIR, DATA_DIR, require
@@ -51,7 +52,6 @@ __all__ = ["HEADLINES", "SEED_TRANSFER_FILE", "Headline", "draw", "numbers", "pr
 log = logging.getLogger(__name__)
 
 NAME = "seeds"
-SEED_TRANSFER_FILE = DATA_DIR / "transfer" / "student_seeds.nc"
 TRANSFER_COMMAND = ("python -m cabra_models transfer --networks student --variants soft --append "
                     "--student data/student/seeds/seed<N> --student-name seed<N> --out data/transfer/student_seeds.nc")
 

@@ -116,6 +116,7 @@ from cabra_models.experiments.transfer.protocol import (
 )
 from cabra_models.experiments.transfer.results import (
     ABLATION_TRANSFER_FILE,
+    SEED_TRANSFER_FILE,
     TRANSFER_DIR,
     TRANSFER_FILE,
     drop_networks,
@@ -131,6 +132,7 @@ from cabra_models.experiments.transfer.results import (
 
 __all__ = [
     "ABLATION_TRANSFER_FILE",
+    "SEED_TRANSFER_FILE",
     "NETWORKS",
     "recorded_parts",
     "SEGMENT_SOURCES",

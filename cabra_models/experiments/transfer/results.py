@@ -30,6 +30,7 @@ from cabra_models.persistence.zoo import DATA_DIR
 __all__ = [
     "ABLATION_TRANSFER_FILE",
     "COMMAND",
+    "SEED_TRANSFER_FILE",
     "TRANSFER_DIR",
     "TRANSFER_FILE",
     "drop_networks",
@@ -48,6 +49,8 @@ TRANSFER_DIR = DATA_DIR / "transfer"
 TRANSFER_FILE = TRANSFER_DIR / "transfer.nc"
 #: the shipped ablation students' runs (network = the ablation's name)
 ABLATION_TRANSFER_FILE = TRANSFER_DIR / "ablations.nc"
+#: the shipped student's extra training seeds' runs (network = seed<N>)
+SEED_TRANSFER_FILE = TRANSFER_DIR / "student_seeds.nc"
 #: the command that makes :data:`TRANSFER_FILE`
 COMMAND = "python -m cabra_models transfer --out data/transfer/transfer.nc"
 
