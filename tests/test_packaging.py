@@ -18,7 +18,7 @@ from setuptools import find_packages
 ROOT = Path(__file__).resolve().parents[1]
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
 #: what the analysis library may need; everything else is an extra
-CORE = {"numpy", "scipy", "xarray", "h5netcdf", "numba", "threadpoolctl", "tqdm"}
+CORE = {"numpy", "scipy", "xarray", "h5netcdf", "h5py", "numba", "threadpoolctl", "tqdm"}
 #: the extras' packages, which `import cabra_analysis` and its metrics must run without
 EXTRAS_ONLY = ("torch", "safetensors", "matplotlib", "seaborn", "dask", "distributed", "DSA", "sklearn", "mujoco")
 
