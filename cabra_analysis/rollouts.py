@@ -4,17 +4,17 @@ Schema
 ------
 Dimensions (names in :mod:`cabra_analysis.dims`):
 
-============  =====================================================================
-``task``      task (rule); coordinate: task names (str)
-``condition`` reach condition; coordinate ``direction`` (radians) on this dim
-``repeat``    repeated trials of one task and condition (different noise)
-``time``      time step; coordinate: time in seconds from trial start
-``unit``      hidden unit of the network's core (cortex)
-``muscle``    muscle; coordinate: muscle names
-``xy``        Cartesian coordinate, ``["x", "y"]``
-``input``     network input channel
-``code``      adapter / option code (student only)
-============  =====================================================================
+==============  =====================================================================
+``task``        task (rule); coordinate: task names (str)
+``condition``   reach condition; coordinate ``direction`` (radians) on this dim
+``repeat``      repeated trials of one task and condition (different noise)
+``time``        time step; coordinate: time in seconds from trial start
+``unit``        hidden unit of the network's core (cortex)
+``muscle``      muscle; coordinate: muscle names
+``xy``          Cartesian coordinate, ``["x", "y"]``
+``input``       network input channel
+``code``        adapter / option code (student only)
+==============  =====================================================================
 
 Data variables (leading dims ``task, condition, repeat, time`` for all):
 

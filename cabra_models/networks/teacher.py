@@ -100,7 +100,7 @@ class TeacherRollout:
 
 
 def hand_l1(hand: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Hand L1 in metres: per-step |dx| + |dy|, averaged over steps and trials (Lazzari's ``l1_dist``)."""
+    """Hand L1 in metres: per-step ``|dx| + |dy|``, averaged over steps and trials (Lazzari's ``l1_dist``)."""
     return (hand - target).abs().sum(-1).mean()
 
 

@@ -48,7 +48,7 @@ step of preparation reads an interface setting they know; with ``policy_span="mo
 policy has T = 200 rows and the steps before the movement read its first row, the hold its last
 (the README gives what that changes).
 
-The loss is the hand L1 (|dx| + |dy|, :func:`cabra_models.networks.teacher.hand_l1`) over the whole trial
+The loss is the hand L1 (``|dx| + |dy|``, :func:`cabra_models.networks.teacher.hand_l1`) over the whole trial
 (the reset sample and the L steps; home before the movement, the path during it, its last point
 during the hold), as both networks were trained. The loss curve holds the loss of the policy after
 k updates, k = 0 .. n_steps; "final" is its last entry (the policy after all updates), whose hand
