@@ -126,9 +126,14 @@ def load_student_snapshot(iteration: int, folder: str | Path = STUDENT_DIR):
     if listing.get(path.name) != sha256(path):
         raise CheckpointError(f"{path}: checksum does not match snapshots.json (corrupted or replaced)")
     info, _, _ = load_shipped(folder, kind="student")
+    return _student_from_snapshot(info["config"], path)
+
+
+def _student_from_snapshot(config: dict, path: Path):
+    """A student of ``config`` with the (float16 or float32) weights of snapshot file ``path``, in eval mode."""
     weights = {k: v.to(torch.float32) if v.is_floating_point() else v for k, v in load_file(str(path)).items()}
     with rng_preserved():
-        student = Student(StudentConfig(**info["config"]))
+        student = Student(StudentConfig(**config))
     student = load_weights(student, weights, path)
     student.eval()
     return student
@@ -160,12 +165,7 @@ def load_snapshot_file(path: str | Path):
     stored = json.loads(run_config.read_text())
     if stored.get("kind") != "student":
         raise CheckpointError(f"{run_config} is a {stored.get('kind')!r} run, not a student's")
-    weights = {k: v.to(torch.float32) if v.is_floating_point() else v for k, v in load_file(str(path)).items()}
-    with rng_preserved():
-        student = Student(StudentConfig(**stored["model"]))
-    student = load_weights(student, weights, path)
-    student.eval()
-    return student
+    return _student_from_snapshot(stored["model"], path)
 
 
 def ablation_names(folder: str | Path = ABLATIONS_DIR) -> list[str]:
