@@ -16,7 +16,7 @@ from pathlib import Path
 from cabra_analysis import __version__
 
 DOCS = Path(__file__).resolve().parent
-sys.path.insert(0, str(DOCS / "_ext"))  # the site's own helpers: anchors, numpydoc_example
+sys.path.insert(0, str(DOCS / "_ext"))  # the site's own helper: numpydoc_example
 
 project = "cabra"
 author = "the cabra developers"
@@ -42,9 +42,8 @@ html_static_path: list[str] = []
 myst_enable_extensions = ["colon_fence"]
 myst_heading_anchors = 3  # [..](guide.md#dsa-on-your-own-rnn-data) resolves to the heading
 
-# GitHub's anchors, and the results page's figure sections as fig6, figs1 (docs/_ext/anchors.py)
-myst_heading_slug_func = "anchors.heading_slug"
-myst_heading_anchors_html_ids = False  # links resolve to the sections' own ids; results.md writes its fig ids
+# GitHub's anchors, so that the links the pages carry for GitHub resolve on the site too
+myst_heading_slug_func = "myst_parser.slugs.github_slugify"
 
 # ---- the API reference: autosummary pages from the numpydoc docstrings, members as in __all__ ----
 autosummary_generate = True
@@ -79,6 +78,8 @@ sphinx_gallery_conf = {
 html_theme = "pydata_sphinx_theme"
 html_title = f"cabra {version}"
 html_show_sourcelink = False
+# the theme's light/dark switch starts from "auto"; left empty, its script logs an error on a first visit
+html_context = {"default_mode": "auto"}
 html_theme_options = {
     "navigation_with_keys": False,
     "show_toc_level": 2,

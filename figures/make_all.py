@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import html
 import logging
-import re
 import sys
 import time
 from dataclasses import dataclass, field
@@ -34,6 +33,7 @@ from tqdm.contrib.logging import logging_redirect_tqdm
 
 from cabra_analysis.files import atomic_output, atomic_write_text
 from figures import style
+from figures.caption import caption_html
 from figures.numbers import Number, build_report, format_spread, format_value, write_report
 from figures.paths import CACHE_DIR, OUT_DIR, MissingInput
 from figures.registry import FIGURES, FigureSpec, select
@@ -136,70 +136,6 @@ def render(spec: FigureSpec, out_dir: Path, cache_dir: Path = CACHE_DIR, refresh
                        seconds=time.perf_counter() - t0, **info)
     return Outcome(spec.name, "rendered", files=files, numbers=nums,
                    seconds=time.perf_counter() - t0, **info)
-
-
-def _inline(text: str) -> str:
-    """Escape ``text`` and turn reST literals and roles into ``<code>``."""
-    text = html.escape(text, quote=False)
-    text = re.sub(r":\w+:`~?([^`]+)`", lambda m: f"<code>{m.group(1).split('.')[-1]}</code>", text)
-    text = re.sub(r"``([^`]+)``", r"<code>\1</code>", text)
-    return re.sub(r"`([^`]+)`", r"<code>\1</code>", text)
-
-
-def caption_html(doc: str) -> str:
-    """A figure module's docstring, up to its Examples, as HTML: the first line as the lead,
-    underlined headings, lists (lines that start with ``-``), and panel entries (a short line,
-    then indented text).
-
-    Examples
-    --------
-    >>> print(caption_html("Title.\\n\\nPanels\\n------\\nA\\n    The ``x``.\\n\\nChoices\\n-------\\n- one\\n"))
-    <p class="lead">Title.</p>
-    <h4>Panels</h4>
-    <p><b>A</b> The <code>x</code>.</p>
-    <h4>Choices</h4>
-    <ul><li>one</li></ul>
-    """
-    doc = re.split(r"\n(?:Examples?|Example)\n-+\n", "\n" + doc.strip("\n"), maxsplit=1)[0]
-    out: list[str] = []
-    blocks = [b for b in re.split(r"\n\s*\n", doc) if b.strip()]
-    for i, block in enumerate(blocks):
-        lines = block.split("\n")
-        if len(lines) >= 2 and set(lines[1].strip()) <= {"-", "="} and lines[1].strip():
-            out.append(f"<h4>{_inline(lines[0].strip())}</h4>")
-            lines = lines[2:]
-            if not lines:
-                continue
-        if i == 0 and not out:
-            out.append(f'<p class="lead">{_inline(" ".join(x.strip() for x in lines if x.strip()))}</p>')
-            continue
-        if lines[0].lstrip().startswith("- "):
-            items, cur = [], []
-            for line in lines:
-                if line.lstrip().startswith("- "):
-                    if cur:
-                        items.append(" ".join(cur))
-                    cur = [line.lstrip()[2:].strip()]
-                elif line.strip():
-                    cur.append(line.strip())
-            items.append(" ".join(cur))
-            items = [x.strip() for x in items]
-            out.append("<ul>" + "".join(f"<li>{_inline(x)}</li>" for x in items) + "</ul>")
-            continue
-        entries, cur = [], None  # panel entries: a short unindented line, then indented text
-        for line in lines:
-            if line and not line.startswith(" ") and len(line.split()) <= 4 and not line.rstrip().endswith("."):
-                cur = [line.strip(), []]
-                entries.append(cur)
-            elif cur is not None:
-                cur[1].append(line.strip())
-            else:
-                entries.append([None, [line.strip()]])
-                cur = None
-        for head, body in entries:
-            text = _inline(" ".join(body))
-            out.append(f"<p><b>{_inline(head)}</b> {text}</p>" if head else f"<p>{text}</p>")
-    return "\n".join(out)
 
 
 _CSS = """body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}

@@ -3,6 +3,7 @@ relative link and image of the built pages resolves; it shows the numbers report
 headless browser loads it (where a chromium is installed)."""
 from __future__ import annotations
 
+import contextlib
 import html.parser
 import json
 import os
@@ -17,7 +18,6 @@ import pytest
 
 from cabra_analysis import rank
 from figures import report
-from figures.paths import OUT_DIR
 
 for _module in ("sphinx", "numpydoc", "myst_parser", "sphinx_gallery", "pydata_sphinx_theme"):
     pytest.importorskip(_module, reason='the docs extra is not installed: pip install -e ".[docs]"')
@@ -121,24 +121,93 @@ def test_every_relative_link_of_the_site_resolves(site):
     assert broken_links(site) == []
 
 
-def test_the_results_page_of_the_site_shows_every_number_of_the_report(site):
-    text = re.sub(r"<[^>]+>", " ", (site / "results.html").read_text(encoding="utf-8"))
+def test_each_figure_page_of_the_site_shows_every_number_of_its_figure(site):
     rows = json.loads((report.DOCS / "numbers.json").read_text())
-    missing = [r["id"] for r in rows if f" {report.format_value(r['ours'])} " not in text]
+    missing = []
+    for r in rows:
+        page = site / "results" / f"{report._page_name(r['figure'])}.html"
+        text = re.sub(r"<[^>]+>", " ", page.read_text(encoding="utf-8"))
+        if f" {report.format_value(r['ours'])} " not in text or f" {r['id']} " not in text:
+            missing.append(r["id"])
     assert missing == []
 
 
-def _browser() -> str | None:
-    return next((path for path in map(shutil.which, BROWSERS) if path), None)
+def _browser() -> tuple[str, str] | None:
+    """A chromium and its chromedriver, where both are installed (Debian: chromium, chromium-driver)."""
+    browser = next((path for path in map(shutil.which, BROWSERS) if path), None)
+    driver = shutil.which("chromedriver")
+    return (browser, driver) if browser and driver else None
 
 
-@pytest.mark.skipif(_browser() is None, reason=f"no headless browser found (looked for {', '.join(BROWSERS)})")
-def test_a_headless_browser_loads_the_site_and_the_figure_gallery(site, tmp_path):
-    pages = [site / "index.html"] + [p for p in (OUT_DIR / "index.html",) if p.is_file()]
-    for page in pages:
-        run = subprocess.run([_browser(), "--headless", "--disable-gpu", "--no-sandbox",
-                              f"--user-data-dir={tmp_path / 'profile'}", "--enable-logging=stderr", "--v=0",
-                              "--dump-dom", page.as_uri()], capture_output=True, text=True, timeout=120)
-        assert run.returncode == 0, run.stderr[-3000:]
-        assert "<body" in run.stdout and "</html>" in run.stdout, f"{page}: no document"
-        assert "Uncaught" not in run.stderr, f"{page}: a script failed:\n{run.stderr[-3000:]}"
+needs_browser = pytest.mark.skipif(
+    _browser() is None, reason=f"no headless chromium with chromedriver found (looked for {', '.join(BROWSERS)} "
+    "and chromedriver; Debian: apt-get install chromium chromium-driver)")
+
+
+@pytest.fixture(scope="module")
+def gallery(tmp_path_factory) -> Path:
+    """``make_all``'s ``index.html`` gallery, for the figure that renders in seconds."""
+    from figures import make_all
+
+    out = tmp_path_factory.mktemp("gallery")
+    assert make_all.main(["--only", "fig1", "--out", str(out), "--cache", str(out / "cache"), "--quiet"]) == 0
+    return out / "index.html"
+
+
+@contextlib.contextmanager
+def _chrome(profile: Path):
+    """A headless chromium driven by selenium, logging the pages' console."""
+    webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is in the test extra")
+    browser, driver_path = _browser()
+    options = webdriver.ChromeOptions()
+    options.binary_location = browser
+    for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                 f"--user-data-dir={profile}"):
+        options.add_argument(flag)
+    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    driver = webdriver.Chrome(options=options, service=webdriver.ChromeService(executable_path=driver_path))
+    try:
+        yield driver
+    finally:
+        driver.quit()
+
+
+def _visit(driver, page: Path) -> list[str]:
+    """Load ``page`` in the browser; what is wrong with it as a person would see it: console errors,
+    images that did not render, links to files that are not there."""
+    driver.get(page.as_uri())
+    problems = [f"console: {entry['message']}" for entry in driver.get_log("browser") if entry["level"] == "SEVERE"]
+    broken = driver.execute_script(
+        "return Array.from(document.images).filter(i => !(i.complete && i.naturalWidth > 0)).map(i => i.src)")
+    problems += [f"image not rendered: {src}" for src in broken]
+    for href in driver.execute_script("return Array.from(document.links).map(a => a.href)"):
+        parts = urlsplit(href)
+        if parts.scheme == "file" and not Path(unquote(parts.path)).exists():
+            problems.append(f"link to a missing file: {href}")
+    if not driver.execute_script("return document.body && document.body.innerText.trim().length"):
+        problems.append("an empty page")
+    return problems
+
+
+@needs_browser
+def test_a_headless_browser_loads_the_site_and_the_figure_gallery(site, gallery, tmp_path):
+    pages = [site / "index.html", site / "guide.html", site / "findings.html", site / "methods_dsa.html",
+             site / "performance.html", site / "auto_examples" / "index.html", site / "api" / "index.html"]
+    pages += sorted((site / "results").glob("*.html")) + [gallery]
+    with _chrome(tmp_path / "profile") as driver:
+        problems = {str(page): _visit(driver, page) for page in pages}
+        shown = driver.execute_script("return document.images.length")  # the gallery, visited last
+    assert {page: p for page, p in problems.items() if p} == {}
+    assert shown >= 1, "the gallery shows no figure"
+
+
+@needs_browser
+def test_the_browser_check_catches_a_missing_image_a_dead_link_and_a_script_error(tmp_path):
+    page = tmp_path / "bad.html"
+    page.write_text('<html><body><p>text</p><img src="nope.png"><a href="gone.html">x</a>'
+                    "<script>undefined_function()</script></body></html>")
+    with _chrome(tmp_path / "profile") as driver:
+        problems = _visit(driver, page)
+    assert any(p.startswith("image not rendered") for p in problems)
+    assert any(p.startswith("link to a missing file") for p in problems)
+    assert any("undefined_function" in p for p in problems)
