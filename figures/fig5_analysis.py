@@ -52,6 +52,8 @@ OPPOSITE_SENSE = (("FullCircleClk", "FullCircleCClk", "dsa_student_circlecw_circ
 STATE_NAMES = {"hidden": "h~_t (readout's state)", "core": "h_t (core)", "rates": "rates softplus(x)",
                "preactivation": "pre-activation x"}
 EPOCHS = ("movement", "extension", "retraction", "trial")
+#: bootstrap resamples per DSA call: 8 systems of 128 x 200 x 256 float64 (about 0.4 GB) at a time
+BOOT_CHUNK = 2
 
 
 @dataclass(frozen=True)
@@ -279,7 +281,9 @@ def bootstrap_sense(states: xr.DataArray, m: int, config: Fig5Config) -> xr.Data
 
     Each resample draws, for each of the four tasks the pairs name, ``trials_per_task`` of its
     trials with replacement (seeded by ``config.boot_seed``), PCA-reduces and fits each task,
-    and scores the four pairs with the exact solver.
+    and scores the four pairs with the exact solver, through :func:`cabra_analysis.dsa.compare`
+    as the figure's matrices are (each fit and alignment on one BLAS thread, spread over the
+    threads BLAS may use), :data:`BOOT_CHUNK` resamples a call.
 
     Returns
     -------
@@ -299,18 +303,22 @@ def bootstrap_sense(states: xr.DataArray, m: int, config: Fig5Config) -> xr.Data
     trials = states.stack({dims.TRIAL: (dims.CONDITION, dims.REPEAT)}).transpose(
         dims.TASK, dims.TRIAL, dims.TIME, dims.UNIT)
     rng = np.random.default_rng(config.boot_seed)
-    names = [f"{SHORT.get(a, a)}-{SHORT.get(b, b)}" for a, b, _ in SAME_SENSE + OPPOSITE_SENSE]
-    values = np.empty((config.n_boot, len(names)))
+    sense_pairs = SAME_SENSE + OPPOSITE_SENSE
+    names = [f"{SHORT.get(a, a)}-{SHORT.get(b, b)}" for a, b, _ in sense_pairs]
     n = trials.sizes[dims.TRIAL]
-    for k in range(config.n_boot):
-        ops = {}
-        for t in tasks:
-            idx = rng.integers(0, n, n)
-            x = trials.sel({dims.TASK: t}).values[idx]
-            ops[t] = dsa.fit_operator(x, config.n_delays, rank=config.rank, n_components=m)
-        for p, (a, b, _) in enumerate(SAME_SENSE + OPPOSITE_SENSE):
-            values[k, p] = dsa.operator_distance(ops[a], ops[b], config.score_method)
-        log.debug("fig5: bootstrap %d/%d", k + 1, config.n_boot)
+    draws = [{t: rng.integers(0, n, n) for t in tasks} for _ in range(config.n_boot)]  # in the old order
+    values = np.empty((config.n_boot, len(names)))
+    # resamples in chunks, so that both threads stay busy while a chunk's copies stay small
+    for start in range(0, config.n_boot, BOOT_CHUNK):
+        chunk = range(start, min(start + BOOT_CHUNK, config.n_boot))
+        systems = {f"{k}:{t}": trials.sel({dims.TASK: t}).values[draws[k][t]] for k in chunk for t in tasks}
+        D = dsa.compare(systems, n_delays=config.n_delays, rank=config.rank, n_components=m,
+                        score_method=config.score_method, progress=False,
+                        pairs=[(f"{k}:{a}", f"{k}:{b}") for k in chunk for a, b, _ in sense_pairs])
+        for k in chunk:
+            values[k] = [float(D.sel({dims.TASK: f"{k}:{a}", dims.other(dims.TASK): f"{k}:{b}"}))
+                         for a, b, _ in sense_pairs]
+        log.debug("fig5: bootstrap %d/%d", chunk[-1] + 1, config.n_boot)
     pairs = xr.DataArray(values, dims=(dims.BOOTSTRAP, "pair"), coords={"pair": names})
     ns = len(SAME_SENSE)
     diff = pairs.isel(pair=slice(ns, None)).mean("pair") - pairs.isel(pair=slice(0, ns)).mean("pair")

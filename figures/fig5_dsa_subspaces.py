@@ -101,7 +101,7 @@ __all__ = ["SMALL", "Fig5Config", "Fig5Data", "attach_dsa_metric", "compute", "d
            "panel_overlap", "prepare", "rollouts"]
 
 log = logging.getLogger(__name__)
-CACHE_VERSION = 1  # bump when compute() changes what it returns for the same config
+CACHE_VERSION = 2  # bump when compute() changes what it returns for the same config (2: the bootstrap on one BLAS thread an item)
 
 
 # ---------------------------------------------------------------------------- the matrices

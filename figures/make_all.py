@@ -22,12 +22,16 @@ from __future__ import annotations
 import argparse
 import html
 import logging
+import multiprocessing
+import os
 import sys
 import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
+from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 from tqdm.contrib.logging import logging_redirect_tqdm
 
@@ -38,7 +42,8 @@ from figures.numbers import Number, build_report, format_spread, format_value, w
 from figures.paths import CACHE_DIR, OUT_DIR, MissingInput
 from figures.registry import FIGURES, FigureSpec, select
 
-__all__ = ["Outcome", "caption_html", "main", "render", "render_all", "write_gallery", "write_thumbnails"]
+__all__ = ["Outcome", "caption_html", "default_jobs", "main", "render", "render_all", "timing_table",
+           "write_gallery", "write_thumbnails"]
 
 log = logging.getLogger(__name__)
 
@@ -192,15 +197,84 @@ def write_gallery(outcomes: Sequence[Outcome], rows: Sequence[dict], out_dir: Pa
     return path
 
 
+def default_jobs() -> int:
+    """The cores this process may use: ``make_all``'s default number of figure processes."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _one_thread_worker(level: int) -> None:
+    """A figure process: one thread for BLAS and torch (two processes of two threads each on two
+    cores run far slower than two of one), logging as the parent does."""
+    os.environ.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+    threadpool_limits(limits=1)  # BLAS libraries already loaded; torch reads the variables above
+    logging.basicConfig(level=level, format="%(levelname)s %(message)s")
+    logging.getLogger("figures").setLevel(level)
+
+
+def _render_in_processes(specs: Sequence[FigureSpec], jobs: int, bar, render_args: tuple) -> list[Outcome]:
+    """Render ``specs`` in ``jobs`` processes of one thread each: the most expensive ready figure
+    first, a figure ready once the figures it comes ``after`` are done."""
+    selected = {spec.name for spec in specs}
+    todo = sorted(specs, key=lambda spec: -spec.cost)
+    done: dict[str, Outcome] = {}
+    context = multiprocessing.get_context("spawn")  # no torch state forked into the workers
+    with ProcessPoolExecutor(jobs, mp_context=context, initializer=_one_thread_worker,
+                             initargs=(logging.getLogger("figures").getEffectiveLevel(),)) as pool:
+        running: dict[Any, FigureSpec] = {}
+        while todo or running:
+            ready = [spec for spec in todo if all(n in done or n not in selected for n in spec.after)]
+            for spec in ready[:max(0, jobs - len(running))]:
+                todo.remove(spec)
+                running[pool.submit(render, spec, *render_args)] = spec
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in finished:
+                spec = running.pop(future)
+                try:
+                    outcome = future.result()
+                except Exception as err:  # the process itself died (killed, out of memory)
+                    outcome = Outcome(spec.name, "failed", f"its process died: {type(err).__name__}: {err}",
+                                      title=spec.title)
+                done[spec.name] = outcome
+                _log_outcome(outcome)
+                bar.update()
+    return [done[spec.name] for spec in specs]
+
+
+def _log_outcome(o: Outcome) -> None:
+    if o.ok:
+        log.info("%-6s rendered in %.1f s -> %s", o.name, o.seconds, ", ".join(p.name for p in o.files))
+    elif o.status == "missing input":
+        log.warning("%-6s NOT rendered: %s", o.name, o.message)
+    else:
+        log.error("%-6s FAILED: %s", o.name, o.message)
+
+
+def timing_table(outcomes: Sequence[Outcome], wall: float) -> str:
+    """The seconds each figure took, and the run's wall time (less than their sum with ``--jobs``).
+
+    >>> print(timing_table([Outcome("fig1", "rendered", seconds=5.5)], 6.0))
+    figure   seconds  status
+    fig1         5.5  rendered
+    all          6.0  wall time (sum of the figures 5.5)
+    """
+    lines = [f"{'figure':<8} {'seconds':>7}  status"]
+    lines += [f"{o.name:<8} {o.seconds:7.1f}  {o.status}" for o in outcomes]
+    lines.append(f"{'all':<8} {wall:7.1f}  wall time (sum of the figures {sum(o.seconds for o in outcomes):.1f})")
+    return "\n".join(lines)
+
+
 def render_all(specs: Sequence[FigureSpec], out_dir: Path = OUT_DIR, cache_dir: Path = CACHE_DIR,
                refresh: bool = False, formats: Sequence[str] = style.FORMATS,
-               progress: bool = True) -> list[Outcome]:
-    """Render ``specs`` one after another with a progress bar, then write the numbers report.
+               progress: bool = True, jobs: int = 1) -> list[Outcome]:
+    """Render ``specs`` with a progress bar, then write the numbers report and the gallery.
 
     Parameters
     ----------
     specs : sequence of FigureSpec
-        Figures to render, in order.
+        Figures to render; the report lists them in this order.
     out_dir, cache_dir : Path
         Output and cache folders.
     refresh : bool
@@ -209,6 +283,10 @@ def render_all(specs: Sequence[FigureSpec], out_dir: Path = OUT_DIR, cache_dir: 
         File formats.
     progress : bool
         Show the progress bar.
+    jobs : int
+        ``1`` renders in this process, one figure after another; more renders in that many
+        processes of one thread each, the most expensive figures (by the registry's ``cost``)
+        first, each figure after those it names in ``after``.
 
     Returns
     -------
@@ -224,27 +302,29 @@ def render_all(specs: Sequence[FigureSpec], out_dir: Path = OUT_DIR, cache_dir: 
     ['fig1.pdf', 'fig1.png', 'index.html', 'numbers.json', 'numbers.md']
     """
     out_dir = Path(out_dir)
-    outcomes = []
+    t0 = time.perf_counter()
     with logging_redirect_tqdm():
         # disable=None: no bar when stderr is not a terminal (CI logs stay clean)
-        bar = tqdm(specs, desc="figures", unit="fig", disable=None if progress else True,
+        bar = tqdm(total=len(specs), desc="figures", unit="fig", disable=None if progress else True,
                    leave=False)
-        for spec in bar:
-            bar.set_postfix_str(spec.name)
-            o = render(spec, out_dir, cache_dir, refresh, formats)
-            outcomes.append(o)
-            if o.ok:
-                log.info("%-6s rendered in %.1f s -> %s", o.name, o.seconds,
-                         ", ".join(p.name for p in o.files))
-            elif o.status == "missing input":
-                log.warning("%-6s NOT rendered: %s", o.name, o.message)
-            else:
-                log.error("%-6s FAILED: %s", o.name, o.message)
+        if jobs > 1 and len(specs) > 1:
+            outcomes = _render_in_processes(specs, jobs, bar, (out_dir, cache_dir, refresh, formats))
+        else:
+            outcomes = []
+            for spec in specs:
+                bar.set_postfix_str(spec.name)
+                outcomes.append(render(spec, out_dir, cache_dir, refresh, formats))
+                _log_outcome(outcomes[-1])
+                bar.update()
+        bar.close()
     status = {o.name: o.status if o.ok else f"{o.status}: {o.message}" for o in outcomes}
     rows = build_report([n for o in outcomes for n in o.numbers], status=status)
     md, js = write_report(rows, out_dir, status)
     gallery = write_gallery(outcomes, rows, out_dir)
     log.info("numbers report -> %s, %s; gallery -> %s", md, js, gallery)
+    processes = min(jobs, len(specs))
+    log.info("timings (%d process%s):\n%s", processes, "es" if processes > 1 else "",
+             timing_table(outcomes, time.perf_counter() - t0))
     return outcomes
 
 
@@ -297,6 +377,9 @@ def _parser(registry: Sequence[FigureSpec]) -> argparse.ArgumentParser:
                    metavar="FMT", help="file formats (default: png pdf)")
     p.add_argument("--thumbnails", type=Path, metavar="DIR",
                    help="also write small PNG thumbnails of the rendered figures into DIR (e.g. docs/figures)")
+    p.add_argument("--jobs", "-j", type=int, default=default_jobs(), metavar="N",
+                   help="figures rendered at once, each in a process of one thread (default: the cores "
+                        f"this process may use, {default_jobs()} here; 1: one after another in this process)")
     p.add_argument("--list", action="store_true", help="list the registered figures and exit")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar, warnings only")
     return p
@@ -342,8 +425,10 @@ def main(argv: Sequence[str] | None = None, registry: Sequence[FigureSpec] = FIG
         parser.print_usage()
         log.error("%s", err.args[0])
         return 2
+    if args.jobs < 1:
+        parser.error(f"--jobs: expected at least 1, got {args.jobs}")
     outcomes = render_all(specs, args.out, args.cache, args.refresh, args.formats,
-                          progress=not args.quiet)
+                          progress=not args.quiet, jobs=args.jobs)
     if args.thumbnails is not None:
         log.info("thumbnails -> %s", ", ".join(str(p) for p in write_thumbnails(outcomes, args.thumbnails)))
     failed = [o for o in outcomes if not o.ok]

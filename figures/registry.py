@@ -77,6 +77,12 @@ class FigureSpec:
         The paper's figure title, for logs.
     fast : bool
         Renders in seconds from what ships (CI renders these with ``--fast``).
+    after : tuple of str
+        Figures that must have rendered first when they are rendered in the same run (their
+        caches are this figure's inputs); ``make_all --jobs`` waits for them.
+    cost : float
+        Rough seconds a cold render takes on one core, for scheduling only: ``make_all --jobs``
+        starts the most expensive figures first.
 
     Examples
     --------
@@ -89,6 +95,8 @@ class FigureSpec:
     module: str
     title: str
     fast: bool = True
+    after: tuple[str, ...] = ()
+    cost: float = 5.0
 
     def load(self) -> ModuleType:
         """Import the figure's module and check it has ``prepare``, ``draw`` and ``numbers``."""
@@ -102,16 +110,19 @@ class FigureSpec:
 FIGURES: tuple[FigureSpec, ...] = (
     FigureSpec("fig1", "figures.fig1_thalamocortical", "Adapter banks as thalamocortical loops"),
     FigureSpec("fig2", "figures.fig2_framework", "Teacher-student framework, from real data"),
-    FigureSpec("fig3", "figures.fig3_behavior", "Student execution of compound movements", fast=False),
-    FigureSpec("fig4", "figures.fig4_linear", "Emergent low-rank structure", fast=False),
-    FigureSpec("fig5", "figures.fig5_dsa_subspaces", "Teacher vs student dynamics and geometry", fast=False),
+    FigureSpec("fig3", "figures.fig3_behavior", "Student execution of compound movements", fast=False,
+               cost=160),
+    FigureSpec("fig4", "figures.fig4_linear", "Emergent low-rank structure", fast=False, cost=60),
+    FigureSpec("fig5", "figures.fig5_dsa_subspaces", "Teacher vs student dynamics and geometry", fast=False,
+               cost=370),
     FigureSpec("fig6", "figures.fig6_transfer", "Out-of-distribution two-petal transfer"),
     FigureSpec("figS1", "figures.figS1_butterfly", "Butterfly transfer"),
     FigureSpec("figS2", "figures.figS2_auxloss", "Auxiliary-loss ablation: transfer"),
     FigureSpec("figS3", "figures.figS3_adapters", "Adapter-bank ablation: learning the suite"),
     FigureSpec("figS4", "figures.figS4_hard_transfer", "Hard (straight-through) two-petal transfer"),
     # after the figures whose numbers it repeats per seed: the shipped seed's come from their caches
-    FigureSpec("seeds", "figures.seeds_spread", "Headline numbers over training seeds", fast=False),
+    FigureSpec("seeds", "figures.seeds_spread", "Headline numbers over training seeds", fast=False,
+               after=("fig3", "fig4", "fig5"), cost=15),
 )
 
 

@@ -715,3 +715,30 @@ def test_compare_wasserstein_padding_per_backend():
     assert float(zeros[0, 1]) > 2 * float(none[0, 1])
     with pytest.raises(ValueError, match="unpadded"):
         dsa.compare(xs, backend="dsa-metric", wasserstein_padding="zeros", **kw)
+
+
+def test_compare_scores_only_the_pairs_asked_for():
+    rng = np.random.default_rng(3)
+    data = {name: rng.standard_normal((3, 40, 4)).cumsum(1) for name in "abcd"}
+    kw = dict(n_delays=3, rank=6, progress=False)
+    full = dsa.compare(data, **kw)
+    some = dsa.compare(data, pairs=[("c", "a"), ("b", "d"), ("a", "c")], **kw)  # a repeat is scored once
+    asked = {("a", "c"), ("c", "a"), ("b", "d"), ("d", "b")}
+    for x in "abcd":
+        for y in "abcd":
+            got = float(some.sel(task=x, task_other=y))
+            if x == y:
+                assert got == 0.0
+            elif (x, y) in asked:
+                assert got == float(full.sel(task=x, task_other=y))
+            else:
+                assert np.isnan(got)
+    rect = dsa.compare({"a": data["a"]}, {"c": data["c"], "d": data["d"]}, pairs=[("a", "d")], **kw)
+    assert float(rect.sel(task="a", task_other="d")) == float(full.sel(task="a", task_other="d"))
+    assert np.isnan(float(rect.sel(task="a", task_other="c")))
+    with pytest.raises(ValueError, match="'e' is not a label of X"):
+        dsa.compare(data, pairs=[("e", "a")], **kw)
+    with pytest.raises(ValueError, match="'a' is not a label of Y"):
+        dsa.compare({"a": data["a"]}, {"c": data["c"]}, pairs=[("a", "a")], **kw)
+    with pytest.raises(ValueError, match="needs backend='cabra'"):
+        dsa.compare(data, pairs=[("a", "b")], backend="dsa-metric", **kw)

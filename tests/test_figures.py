@@ -137,7 +137,7 @@ def test_make_all_reports_missing_input_and_renders_the_rest(monkeypatch, tmp_pa
     specs = [fake, registry.select(["fig1"])[0]]
     out = tmp_path / "out"
     with caplog.at_level(logging.INFO):
-        rc = make_all.main(["--out", str(out), "--cache", str(cache_dir), "--quiet"],
+        rc = make_all.main(["--out", str(out), "--cache", str(cache_dir), "--quiet", "--jobs", "1"],
                            registry=specs)
     assert rc == 1
     assert (out / "fig1.png").stat().st_size > 10_000
@@ -158,15 +158,64 @@ def test_make_all_exit_zero_when_all_render_and_only_selects(monkeypatch, tmp_pa
                       lambda cache_dir=None, refresh=False: calls.append("ok"))
     bad = _fake_module(monkeypatch, "fake_figures.figBAD",
                        lambda cache_dir=None, refresh=False: 1 / 0)
-    rc = make_all.main(["--only", "figOK", "--out", str(tmp_path), "--quiet", "--format", "png"],
+    # the fake modules live in this process only: --jobs 1 renders here
+    rc = make_all.main(["--only", "figOK", "--out", str(tmp_path), "--quiet", "--format", "png", "--jobs", "1"],
                        registry=[ok, bad])
     assert rc == 0 and calls == ["ok"]
     assert (tmp_path / "figOK.png").exists() and not (tmp_path / "figBAD.png").exists()
     assert (tmp_path / "numbers.md").exists()
     # a figure that raises something other than MissingInput fails the run, the rest render
-    rc = make_all.main(["--out", str(tmp_path), "--quiet", "--format", "png"], registry=[bad, ok])
+    rc = make_all.main(["--out", str(tmp_path), "--quiet", "--format", "png", "--jobs", "1"], registry=[bad, ok])
     assert rc == 1
     assert make_all.main(["--only", "nope", "--quiet"], registry=[ok]) == 2
+
+
+_TIMED_FIGURE = """
+import time
+from pathlib import Path
+from matplotlib.figure import Figure
+
+LOG = Path({log!r})
+
+def prepare(cache_dir=None, refresh=False):
+    start = time.time()
+    time.sleep({sleep})
+    with LOG.open("a") as f:
+        f.write(f"{{__name__}} {{start}} {{time.time()}}\\n")
+    {fail}
+
+def draw(data):
+    return Figure(figsize=(1, 1))
+
+def numbers(data):
+    return []
+"""
+
+
+def test_make_all_jobs_render_side_by_side_and_in_dependency_order(monkeypatch, tmp_path):
+    """--jobs 2: the two costly figures run at once (in spawned processes, so their modules must
+    import there), the one that comes after them starts once both are done, and a figure that
+    raises fails alone."""
+    log = tmp_path / "log.txt"
+    for name, sleep, fail in (("timed_a", 2.0, ""), ("timed_b", 2.0, ""), ("timed_c", 0.1, ""),
+                              ("timed_bad", 0.1, "raise RuntimeError('boom')")):
+        (tmp_path / f"{name}.py").write_text(_TIMED_FIGURE.format(log=str(log), sleep=sleep, fail=fail))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    specs = [registry.FigureSpec("figC", "timed_c", "C", after=("figA", "figB"), cost=100),
+             registry.FigureSpec("figA", "timed_a", "A", cost=10),
+             registry.FigureSpec("figB", "timed_b", "B", cost=10),
+             registry.FigureSpec("figBAD", "timed_bad", "bad", cost=1)]
+    out = tmp_path / "out"
+    rc = make_all.main(["--out", str(out), "--quiet", "--format", "png", "--jobs", "2"], registry=specs)
+    assert rc == 1  # figBAD failed; the others rendered
+    runs = {line.split()[0]: tuple(map(float, line.split()[1:])) for line in log.read_text().splitlines()}
+    assert set(runs) == {"timed_a", "timed_b", "timed_c", "timed_bad"}
+    (a0, a1), (b0, b1), (c0, _) = runs["timed_a"], runs["timed_b"], runs["timed_c"]
+    assert a0 < b1 and b0 < a1, "the two costly figures did not overlap"
+    assert c0 >= max(a1, b1), "figC started before the figures it comes after were done"
+    md = (out / "numbers.md").read_text()
+    assert "- figA: rendered" in md and "- figC: rendered" in md and "figBAD: failed" in md
+    assert [o for o in md.splitlines() if o.startswith("- fig")][0].startswith("- figC")  # the report keeps the order
 
 
 def test_make_all_fast_renders_every_fast_figure(tmp_path):
@@ -410,7 +459,8 @@ def test_gallery_has_each_figure_caption_and_numbers(monkeypatch, tmp_path, cach
     fake = _fake_module(monkeypatch, "fake_figures.figM", prepare)
     out = tmp_path / "out"
     make_all.main(["--out", str(out), "--cache", str(cache_dir), "--quiet", "--format", "png",
-                   "--thumbnails", str(tmp_path / "thumbs")], registry=[registry.select(["fig1"])[0], fake])
+                   "--thumbnails", str(tmp_path / "thumbs"), "--jobs", "1"],
+                  registry=[registry.select(["fig1"])[0], fake])
     thumbs = sorted((tmp_path / "thumbs").iterdir())
     assert [p.name for p in thumbs] == ["fig1_thumb.png"] and thumbs[0].stat().st_size <= 60_000
     assert matplotlib.image.imread(thumbs[0]).shape[1] == 640

@@ -99,6 +99,7 @@ def compare(
     dsa_metric_options: Mapping[str, Any] | None = None,
     return_alignment: bool = False,
     wasserstein_padding: str | None = None,
+    pairs: Sequence[tuple[Any, Any]] | None = None,
 ) -> xr.DataArray | tuple[xr.DataArray, xr.DataArray]:
     """DSA between systems: a labelled pairwise matrix, or one number for two systems.
 
@@ -169,6 +170,13 @@ def compare(
         ``None``: each backend's own, "zeros" for "cabra" (as ``SimilarityTransformDist``),
         "none" for "dsa-metric" (its ``DSA`` class scores the unpadded eigenvalue sets;
         "zeros" is refused there).
+    pairs : sequence of (label, label), optional
+        Score only these pairs (``backend="cabra"``): labels of ``X`` and of ``Y`` (or of ``X``
+        twice), as the output's coordinates name them. Only the systems they name are fitted;
+        every other entry is NaN (for ``X`` with itself a pair fills both of its entries and
+        the diagonal stays 0). For many small comparisons, such as the resamples of a
+        bootstrap, one call with ``pairs`` keeps both threads busy where one call per
+        resample would not.
 
     Returns
     -------
@@ -185,6 +193,9 @@ def compare(
     >>> D = compare(data, n_delays=4, rank=8, progress=False)
     >>> D.shape, bool((D == D.T.values).all())
     ((3, 3), True)
+    >>> float(compare(data, n_delays=4, rank=8, progress=False, pairs=[("a", "c")]).sel(task="c", task_other="a")) \\
+    ...     == float(D.sel(task="c", task_other="a"))
+    True
     """
     if score_method not in SCORE_METHODS:
         raise ValueError(f"score_method: expected one of {SCORE_METHODS}, got {score_method!r}")
@@ -209,9 +220,18 @@ def compare(
     y_labels, y_names, ys = ((x_labels, [], None) if Y is None
                              else _collection(Y, dim, "Y", time_dim, feature_dim))
     systems = xs if ys is None else xs + ys
+    n_x = len(xs)
+    if pairs is None:  # as indices into `systems`: X with itself above the diagonal, or X with Y
+        wanted = ([(i, j) for i in range(n_x) for j in range(i + 1, n_x)] if ys is None
+                  else [(i, n_x + j) for i in range(n_x) for j in range(len(ys))])
+    else:
+        if backend != "cabra":
+            raise ValueError(f"pairs= needs backend='cabra', got backend={backend!r}")
+        wanted = _pair_indices(pairs, list(x_labels), list(y_labels), n_x, ys is None, dim)
+    used = sorted({k for pair in wanted for k in pair})
 
-    # validate parameters on every system before any long work
-    for name, trials in zip(x_names + y_names, systems):
+    # validate parameters on every system compared before any long work
+    for name, trials in (item for k, item in enumerate(zip(x_names + y_names, systems)) if k in used):
         n_in = _n_features(trials)
         n_feat = n_in if n_components is None else check_int(n_components, "n_components")
         if n_components is not None and n_components > n_in:
@@ -225,7 +245,7 @@ def compare(
             )
     reduced = systems
     if n_components is not None:
-        reduced = [_pca_reduce(arr, n_components)[0] for arr in systems]
+        reduced = [_pca_reduce(arr, n_components)[0] if k in used else None for k, arr in enumerate(systems)]
 
     params = dict(n_delays=int(n_delays), delay_interval=int(delay_interval),
                   rank=-1 if rank is None else int(rank),
@@ -238,10 +258,6 @@ def compare(
             score_method=score_method, seed=seed, options=dsa_metric_options,
         )
     else:
-        n_x = len(xs)
-        # pairs as indices into `reduced`: X with itself above the diagonal, or X with Y
-        pairs = ([(i, j) for i in range(n_x) for j in range(i + 1, n_x)] if ys is None
-                 else [(i, n_x + j) for i in range(n_x) for j in range(len(ys))])
         max_iter = check_int(max_iter, "max_iter", minimum=0)
         n_restarts = None if n_restarts is None else check_int(n_restarts, "n_restarts", minimum=0)
         tol = _check_tol(tol)
@@ -260,20 +276,24 @@ def compare(
                                   bool(return_alignment))
 
         dists = _fit_and_align(
-            reduced, pairs, fit, score,
+            reduced, wanted, fit, score,
             _n_jobs(n_jobs),
-            tqdm(total=len(reduced), desc="DSA: fitting operators", disable=not progress,
+            tqdm(total=len(used), desc="DSA: fitting operators", disable=not progress,
                  leave=False),
-            tqdm(total=len(pairs), desc="DSA: comparing", disable=not progress, leave=False),
+            tqdm(total=len(wanted), desc="DSA: comparing", disable=not progress, leave=False),
         )
         values = np.zeros((n_x, n_x if ys is None else len(ys)))
+        if pairs is not None:
+            values[:] = np.nan
+            if ys is None:
+                values[np.diag_indices(n_x)] = 0.0
         aligns: np.ndarray | None = None
         if return_alignment:
             r = rank if rank is not None else n_delays * _n_features(reduced[0])
             aligns = np.zeros(values.shape + (r, r))
             if ys is None:
                 aligns[np.arange(n_x), np.arange(n_x)] = np.eye(r)
-        for (i, j), d in zip(pairs, dists):
+        for (i, j), d in zip(wanted, dists):
             if return_alignment:
                 d, C = d
                 if ys is None:
@@ -314,6 +334,29 @@ def compare(
                              attrs=attrs)
 
 
+def _pair_indices(pairs: Sequence[tuple[Any, Any]], x_labels: list, y_labels: list, n_x: int,
+                  with_itself: bool, dim: str) -> list[tuple[int, int]]:
+    """``pairs`` of labels as indices into the systems (``Y``'s after ``X``'s), refusing labels
+    that name no system."""
+    out = []
+    for pair in pairs:
+        if len(pair) != 2:
+            raise ValueError(f"pairs: expected (label, label) items, got {pair!r}")
+        a, b = pair
+        if a not in x_labels:
+            raise ValueError(f"pairs: {a!r} is not a label of X along {dim!r} (labels: {x_labels})")
+        if b not in y_labels:
+            raise ValueError(f"pairs: {b!r} is not a label of {'X' if with_itself else 'Y'} along "
+                             f"{dim!r} (labels: {y_labels})")
+        i, j = x_labels.index(a), y_labels.index(b)
+        if with_itself:
+            if i != j:
+                out.append((min(i, j), max(i, j)))
+        else:
+            out.append((i, n_x + j))
+    return list(dict.fromkeys(out))
+
+
 def _n_jobs(n_jobs: int | None) -> int:
     if n_jobs is not None:
         return check_int(n_jobs, "n_jobs")
@@ -323,7 +366,7 @@ def _n_jobs(n_jobs: int | None) -> int:
 
 def _fit_and_align(systems: Sequence[Trials], pairs: Sequence[tuple[int, int]], fit, distance,
                    n_jobs: int, fit_bar, pair_bar) -> list[float]:
-    """Fit every system, then ``distance(op_i, op_j)`` for each pair ``(i, j)``; in order.
+    """Fit every system a pair names, then ``distance(op_i, op_j)`` for each pair ``(i, j)``; in order.
 
     With ``n_jobs > 1`` fits and pairs share one pool of threads: the fits are queued first,
     and a pair is queued as soon as its two operators exist, so no thread idles while the
@@ -336,11 +379,12 @@ def _fit_and_align(systems: Sequence[Trials], pairs: Sequence[tuple[int, int]], 
     different minimum (seen: 1e-3 apart), so the results would depend on ``n_jobs``.
     """
     ops: list[Any] = [None] * len(systems)
+    needed = sorted({k for pair in pairs for k in pair})
     out: dict[tuple[int, int], float] = {}
     with threadpool_limits(limits=1, user_api="blas"):
         if n_jobs <= 1:
-            for k, x in enumerate(systems):
-                ops[k] = fit(x)
+            for k in needed:
+                ops[k] = fit(systems[k])
                 fit_bar.update()
             for i, j in pairs:
                 out[i, j] = distance(ops[i], ops[j])
@@ -349,7 +393,7 @@ def _fit_and_align(systems: Sequence[Trials], pairs: Sequence[tuple[int, int]], 
             waiting = list(pairs)  # pairs with an operator not yet fitted
             with ThreadPoolExecutor(n_jobs) as pool:
                 try:
-                    pending = {pool.submit(fit, x): ("fit", k) for k, x in enumerate(systems)}
+                    pending = {pool.submit(fit, systems[k]): ("fit", k) for k in needed}
                     while pending:
                         done, _ = wait(pending, return_when=FIRST_COMPLETED)
                         for fut in done:
