@@ -25,6 +25,7 @@ Examples
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -52,6 +53,17 @@ OPPOSITE_SENSE = (("FullCircleClk", "FullCircleCClk", "dsa_student_circlecw_circ
 STATE_NAMES = {"hidden": "h~_t (readout's state)", "core": "h_t (core)", "rates": "rates softplus(x)",
                "preactivation": "pre-activation x"}
 EPOCHS = ("movement", "extension", "retraction", "trial")
+def dsa_threads() -> int:
+    """Threads for Figure 5's DSA: the cores this process may use. Not BLAS's limit, which
+    ``make_all`` sets to one a process: each fit and alignment runs on one BLAS thread anyway, so
+    the numbers do not depend on it, and a second thread uses the core that another figure's
+    process leaves idle once it is done."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
 #: bootstrap resamples per DSA call: 8 systems of 128 x 200 x 256 float64 (about 0.4 GB) at a time
 BOOT_CHUNK = 2
 
@@ -242,7 +254,8 @@ def dsa_matrix(states: xr.DataArray, m: int, config: Fig5Config, backend: str = 
     ('task', 'task_other')
     """
     return dsa.compare(states, n_delays=config.n_delays, rank=config.rank, n_components=m,
-                       score_method=config.score_method, backend=backend, progress=progress)
+                       score_method=config.score_method, backend=backend, progress=progress,
+                       n_jobs=dsa_threads() if backend == "cabra" else None)
 
 
 def pair_value(M: xr.DataArray, a: str, b: str) -> float:
@@ -313,7 +326,7 @@ def bootstrap_sense(states: xr.DataArray, m: int, config: Fig5Config) -> xr.Data
         chunk = range(start, min(start + BOOT_CHUNK, config.n_boot))
         systems = {f"{k}:{t}": trials.sel({dims.TASK: t}).values[draws[k][t]] for k in chunk for t in tasks}
         D = dsa.compare(systems, n_delays=config.n_delays, rank=config.rank, n_components=m,
-                        score_method=config.score_method, progress=False,
+                        score_method=config.score_method, progress=False, n_jobs=dsa_threads(),
                         pairs=[(f"{k}:{a}", f"{k}:{b}") for k in chunk for a, b, _ in sense_pairs])
         for k in chunk:
             values[k] = [float(D.sel({dims.TASK: f"{k}:{a}", dims.other(dims.TASK): f"{k}:{b}"}))

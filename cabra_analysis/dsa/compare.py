@@ -8,8 +8,8 @@ every system's parameters before any long work, fits one operator per system and
 returns an :class:`xarray.DataArray` labelled by the systems with the method and parameters in
 its ``attrs``. Fits and pairs share one pool of ``n_jobs`` threads, a pair starting as soon as
 its two operators exist; each operator's decompositions are computed once, not once per pair;
-every item runs on one BLAS thread, so the numbers do not depend on ``n_jobs``. The inputs are
-never modified.
+every item (a fit with its PCA, an alignment) runs on one BLAS thread, so the numbers do not depend on
+``n_jobs`` or on the machine's thread count. The inputs are never modified.
 """
 
 from __future__ import annotations
@@ -244,8 +244,8 @@ def compare(
                 f"= {n_delays} * {n_feat} = {n_delays * n_feat}"
             )
     reduced = systems
-    if n_components is not None:
-        reduced = [_pca_reduce(arr, n_components)[0] if k in used else None for k, arr in enumerate(systems)]
+    if n_components is not None and backend == "dsa-metric":
+        reduced = [_pca_reduce(arr, n_components)[0] for arr in systems]
 
     params = dict(n_delays=int(n_delays), delay_interval=int(delay_interval),
                   rank=-1 if rank is None else int(rank),
@@ -262,8 +262,8 @@ def compare(
         n_restarts = None if n_restarts is None else check_int(n_restarts, "n_restarts", minimum=0)
         tol = _check_tol(tol)
 
-        def fit(trials: Trials):
-            op = fit_operator(trials, n_delays, delay_interval, rank, None, lamb)
+        def fit(trials: Trials):  # the PCA too, in the pool's threads on one BLAS thread
+            op = fit_operator(trials, n_delays, delay_interval, rank, n_components, lamb)
             if score_method == "wasserstein":
                 return op
             return _unit(_as_operator(op, "operator"))  # decompositions once per operator
@@ -289,7 +289,7 @@ def compare(
                 values[np.diag_indices(n_x)] = 0.0
         aligns: np.ndarray | None = None
         if return_alignment:
-            r = rank if rank is not None else n_delays * _n_features(reduced[0])
+            r = rank if rank is not None else n_delays * (n_components or _n_features(reduced[0]))
             aligns = np.zeros(values.shape + (r, r))
             if ys is None:
                 aligns[np.arange(n_x), np.arange(n_x)] = np.eye(r)
