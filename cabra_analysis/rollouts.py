@@ -173,7 +173,7 @@ def validate_rollouts(ds: xr.Dataset, required: Iterable[str] = REQUIRED_VARIABL
 
 
 def save_rollouts(ds: xr.Dataset, path: str | PathLike, complevel: int = 4) -> None:
-    """Validate and write rollouts to compressed netCDF (h5netcdf, zlib).
+    """Validate and write rollouts to netCDF (h5netcdf), compressed with zlib unless ``complevel=0``.
 
     Parameters
     ----------
@@ -182,7 +182,8 @@ def save_rollouts(ds: xr.Dataset, path: str | PathLike, complevel: int = 4) -> N
     path : str or path-like
         Output file (``.nc``).
     complevel : int, default 4
-        zlib compression level of every data variable.
+        zlib compression level (1-9) of every data variable; 0 writes them uncompressed, which
+        reads and writes several times faster (a cache on local disk) for files a few times larger.
 
     Example
     -------
@@ -194,8 +195,13 @@ def save_rollouts(ds: xr.Dataset, path: str | PathLike, complevel: int = 4) -> N
     (1, 2, 1, 5, 16)
     """
     validate_rollouts(ds, required=[v for v in REQUIRED_VARIABLES])
+    if not isinstance(complevel, (int, np.integer)) or isinstance(complevel, bool) or not 0 <= complevel <= 9:
+        raise ValueError(f"complevel: expected an int from 0 (no compression) to 9, got {complevel!r}")
+    # explicit for every numeric variable, so that a dataset read from a file does not keep that
+    # file's compression and chunks; uncompressed variables are stored contiguous
+    compressed = {"zlib": True, "complevel": int(complevel)}
     encoding = {
-        name: {"zlib": True, "complevel": int(complevel)}
+        name: dict(compressed) if complevel > 0 else {"compression": None, "chunksizes": None}
         for name, var in ds.data_vars.items()
         if np.issubdtype(var.dtype, np.number)
     }

@@ -201,7 +201,8 @@ def shipped_rollouts(conditions: RolloutConditions, name: str, cache_dir: Path |
                 ds = ds[list(STUDENT_VARIABLES)]
         log.info("%s: %s rollouts in %.1f s", name, network, time.perf_counter() - t0)
         if path is not None:
-            save_verified(path, lambda tmp: save_rollouts(ds, tmp, complevel=1))
+            # uncompressed: zlib made writing this cache take tens of seconds and reading it ten
+            save_verified(path, lambda tmp: save_rollouts(ds, tmp, complevel=0))
         out.append(ds)
     teacher_ds, student_ds = out
     return _with_trial_epochs(teacher_ds, student_ds), student_ds

@@ -92,3 +92,20 @@ def test_a_failed_save_leaves_the_old_file_whole(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="No space left"):
         rollouts.save_rollouts(ds, path)
     assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["r.nc"]
+
+
+def test_complevel_zero_writes_uncompressed_even_from_a_compressed_file(tmp_path):
+    import h5py
+
+    ds = rollouts.synthetic_rollouts(n_tasks=2, n_conditions=3, n_repeats=2, n_time=20)
+    rollouts.save_rollouts(ds, tmp_path / "zipped.nc", complevel=4)
+    with h5py.File(tmp_path / "zipped.nc") as f:
+        assert f["hidden"].compression == "gzip"
+    again = rollouts.load_rollouts(tmp_path / "zipped.nc")  # carries the file's encoding
+    rollouts.save_rollouts(again, tmp_path / "plain.nc", complevel=0)
+    with h5py.File(tmp_path / "plain.nc") as f:
+        assert f["hidden"].compression is None and f["hidden"].chunks is None  # contiguous
+    back = rollouts.load_rollouts(tmp_path / "plain.nc")
+    assert np.array_equal(back["hidden"].values, ds["hidden"].values, equal_nan=True)
+    with pytest.raises(ValueError, match="complevel: expected an int from 0"):
+        rollouts.save_rollouts(ds, tmp_path / "bad.nc", complevel=10)
