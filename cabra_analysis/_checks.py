@@ -49,34 +49,31 @@ def check_finite(arr: np.ndarray, name: str = "data") -> None:
         )
 
 
+def trials_array(x: Any, name: str = "data", time_dim: str = dims.TIME,
+                 feature_dim: str = dims.UNIT, what: str = "an array") -> np.ndarray:
+    """``x`` as a (trials, time, features) numpy array, unchecked: numpy / torch of shape (time,
+    features) gets one trial, (trials, time, features) is taken as is; a DataArray must carry
+    ``time_dim`` and ``feature_dim`` (:func:`require_named_dims`), its other dims stacked into trials
+    (C order). ``what`` names the expected input in the shape error."""
+    if isinstance(x, xr.DataArray):
+        require_named_dims(x, name, time_dim=time_dim, feature_dim=feature_dim)
+        rest = [d for d in x.dims if d not in (time_dim, feature_dim)]
+        arr = to_numpy(x.transpose(*rest, time_dim, feature_dim), name)
+        return arr.reshape(-1, arr.shape[-2], arr.shape[-1])
+    arr = to_numpy(x, name)
+    if arr.ndim == 2:
+        return arr[None]
+    if arr.ndim != 3:
+        raise ValueError(f"{name}: expected {what} of shape (trials, time, features) or (time, features), "
+                         f"got shape {arr.shape}")
+    return arr
+
+
 def as_trials(x: Any, name: str = "data", time_dim: str = dims.TIME,
               feature_dim: str = dims.UNIT) -> np.ndarray:
-    """Return data as a float64 array of shape (trials, time, features).
-
-    numpy / torch input of shape (time, features) gets one trial; (trials, time,
-    features) is taken as is. A DataArray must carry ``time_dim`` and
-    ``feature_dim``; all its other dims are stacked into trials (C order).
-    """
-    if isinstance(x, xr.DataArray):
-        missing = [d for d in (time_dim, feature_dim) if d not in x.dims]
-        if missing:
-            raise ValueError(
-                f"{name}: expected a DataArray with dims {time_dim!r} and {feature_dim!r}, "
-                f"missing {missing}; it has dims {tuple(x.dims)}"
-            )
-        rest = [d for d in x.dims if d not in (time_dim, feature_dim)]
-        x = x.transpose(*rest, time_dim, feature_dim)
-        arr = to_numpy(x, name)
-        arr = arr.reshape(-1, arr.shape[-2], arr.shape[-1])
-    else:
-        arr = to_numpy(x, name)
-        if arr.ndim == 2:
-            arr = arr[None]
-        elif arr.ndim != 3:
-            raise ValueError(
-                f"{name}: expected an array of shape (trials, time, features) or "
-                f"(time, features), got shape {arr.shape}"
-            )
+    """Return data as a float64 array of shape (trials, time, features) (:func:`trials_array`),
+    non-empty, finite and measurable (:func:`check_measurable`)."""
+    arr = trials_array(x, name, time_dim, feature_dim)
     if min(arr.shape) < 1:
         raise ValueError(f"{name}: expected a non-empty array, got shape {arr.shape}")
     check_finite(arr, name)

@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 import scipy.fft
-import xarray as xr
 from numpy.lib.stride_tricks import sliding_window_view
 
 from .. import dims
@@ -30,8 +29,7 @@ from .._checks import (
     check_measurable,
     drop_padding,
     pad_trials,
-    require_named_dims,
-    to_numpy,
+    trials_array,
 )
 
 __all__ = ["delay_embed", "hankel_gram"]
@@ -70,18 +68,9 @@ def _as_system(x: Any, name: str = "X", time_dim: str = dims.TIME,
     """
     if isinstance(x, (list, tuple)):
         arr = pad_trials(x, name)
-    elif isinstance(x, xr.DataArray):
-        require_named_dims(x, name, time_dim=time_dim, feature_dim=feature_dim)
-        rest = [d for d in x.dims if d not in (time_dim, feature_dim)]
-        arr = to_numpy(x.transpose(*rest, time_dim, feature_dim), name)
-        arr = arr.reshape(-1, arr.shape[-2], arr.shape[-1])
     else:
-        arr = to_numpy(x, name)
-        if arr.ndim == 2:
-            arr = arr[None]
-        elif arr.ndim != 3:
-            raise ValueError(f"{name}: expected a system of shape (trials, time, features) or (time, features), "
-                             f"or a list of (time_i, features) trials, got shape {arr.shape}")
+        arr = trials_array(x, name, time_dim, feature_dim,
+                           what="a list of (time_i, features) trials, or a system")
     if min(arr.shape) < 1:
         raise ValueError(f"{name}: expected a non-empty array, got shape {arr.shape}")
     if not np.isnan(arr).any():
