@@ -25,7 +25,6 @@ Examples
 from __future__ import annotations
 
 import logging
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,6 +34,7 @@ import xarray as xr
 
 from cabra_analysis import dims, dsa
 from figures.paths import CACHE_DIR
+from figures.registry import usable_cores
 from figures.rollout_cache import RolloutConditions, shipped_rollouts, weights_key
 
 __all__ = ["NAME", "OPPOSITE_SENSE", "SAME_SENSE", "SHORT", "SMALL", "STATE_NAMES", "Fig5Config",
@@ -58,10 +58,7 @@ def dsa_threads() -> int:
     ``make_all`` sets to one a process: each fit and alignment runs on one BLAS thread anyway, so
     the numbers do not depend on it, and a second thread uses the core that another figure's
     process leaves idle once it is done."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
+    return usable_cores()
 
 
 #: bootstrap resamples per DSA call: 8 systems of 128 x 200 x 256 float64 (about 0.4 GB) at a time

@@ -40,7 +40,7 @@ from figures import style
 from figures.caption import caption_html
 from figures.numbers import Number, build_report, format_spread, format_value, write_report
 from figures.paths import CACHE_DIR, OUT_DIR, MissingInput
-from figures.registry import FIGURES, FigureSpec, select
+from figures.registry import FIGURES, FigureSpec, select, usable_cores
 
 __all__ = ["Outcome", "caption_html", "default_jobs", "main", "render", "render_all", "timing_table",
            "write_gallery", "write_thumbnails"]
@@ -198,11 +198,8 @@ def write_gallery(outcomes: Sequence[Outcome], rows: Sequence[dict], out_dir: Pa
 
 
 def default_jobs() -> int:
-    """The cores this process may use: ``make_all``'s default number of figure processes."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
+    """``make_all``'s default number of figure processes: the cores this process may use."""
+    return usable_cores()
 
 
 def _one_thread_worker(level: int) -> None:

@@ -56,11 +56,12 @@ True
 from __future__ import annotations
 
 import importlib
+import os
 from dataclasses import dataclass
 from types import ModuleType
 from typing import Iterable, Sequence
 
-__all__ = ["FIGURES", "FigureSpec", "select"]
+__all__ = ["FIGURES", "FigureSpec", "select", "usable_cores"]
 
 
 @dataclass(frozen=True)
@@ -124,6 +125,19 @@ FIGURES: tuple[FigureSpec, ...] = (
     FigureSpec("seeds", "figures.seeds_spread", "Headline numbers over training seeds", fast=False,
                after=("fig3", "fig4", "fig5"), cost=15),
 )
+
+
+def usable_cores() -> int:
+    """The cores this process may use (its CPU affinity where the system reports it): the default
+    number of ``make_all``'s figure processes, and of Figure 5's DSA threads.
+
+    >>> usable_cores() >= 1
+    True
+    """
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
 
 
 def select(names: Iterable[str] | None = None, registry: Sequence[FigureSpec] = FIGURES,
