@@ -189,14 +189,20 @@ def _summary(loss: np.ndarray, hand: np.ndarray, weights: np.ndarray, target_pat
 
 
 def load_transfer_figure(name: str, target: str, variant: str, cache_dir: Path | None = CACHE_DIR,
-                         refresh: bool = False, path: Path = TRANSFER_FILE) -> TransferFigureData:
+                         refresh: bool = False, path: Path = TRANSFER_FILE,
+                         partial: bool = False) -> TransferFigureData:
     """The cached :class:`TransferFigureData` of one (target, variant) of the transfer dataset at ``path``.
 
-    The cache is keyed by the dataset file's SHA-256, so new results give a new cache entry.
+    The cache is keyed by the dataset file's SHA-256, so new results give a new cache entry. A file
+    is built in parts, so a network may lack the runs asked for: by default that raises
+    :class:`~figures.paths.MissingInput` naming the command that makes them; with ``partial=True``
+    the networks that did run are kept and the others left out (logged, and absent from
+    ``networks``), and only a (target, variant) that no network ran raises.
     """
     path = require(path, COMMAND)
     digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
-    key = {"target": target, "variant": variant, "file": digest, "version": CACHE_VERSION}
+    key = {"target": target, "variant": variant, "file": digest, "version": CACHE_VERSION,
+           **({"partial": True} if partial else {})}
     cached = cache_file(name, key, cache_dir) if cache_dir is not None else None
     hit = load_verified(cached, TransferFigureData.load) if cached is not None and not refresh else None
     if hit is not None:
@@ -208,9 +214,13 @@ def load_transfer_figure(name: str, target: str, variant: str, cache_dir: Path |
     absent = list(ds.network.values) if (target not in ds.target.values or variant not in ds.variant.values) else \
         [n for n in ds.network.values.tolist()
          if bool(ds["loss"].sel(network=n, target=target, variant=variant).isnull().all())]
-    if absent:  # runs not made (yet): the file is built in parts
+    if absent and (not partial or len(absent) == ds.sizes["network"]):  # runs not made (yet): built in parts
         raise MissingInput(f"{path} [{', '.join(absent)}, {target}, {variant}]",
                            f"{COMMAND} --append --networks {' '.join(absent)} --targets {target} --variants {variant}")
+    if absent:
+        log.warning("%s: %s has no %s %s runs of %s; drawing the others", name, path, variant, target,
+                    ", ".join(absent))
+        ds = ds.drop_sel(network=absent)
     n = json.loads(ds.attrs["steps_per_target"])[target]
     sel = ds.sel(target=target, variant=variant)
     networks = sel.network.values.tolist()

@@ -99,7 +99,8 @@ def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False, path: Pat
     missing: dict[str, str] = {}
     for t in TARGETS:
         try:
-            ablations[t] = load_transfer_figure(f"{NAME}-ablations", t, "soft", cache_dir, refresh, ablation_path)
+            ablations[t] = load_transfer_figure(f"{NAME}-ablations", t, "soft", cache_dir, refresh, ablation_path,
+                                                 partial=True)
         except MissingInput as err:
             ablations[t] = None
             missing[t] = str(err)
@@ -115,7 +116,7 @@ def panel_missing(ax: Axes, data: TransferFigureData, label: str, command: str) 
     """A configuration whose runs are not shipped: the target faint and the command that makes them."""
     ax.plot(*data.target_path[_movement(data)].T, color="0.85", lw=0.8, ls="--")
     _frame(ax, data)
-    ax.set_title(f"{label}: not run yet", fontsize=6)
+    ax.set_title(f"{label}\nnot run yet", fontsize=6)
     ax.text(0.5, 0.02, textwrap.fill(command, 52), transform=ax.transAxes, ha="center", va="bottom",
             fontsize=3.5, family="monospace")
 
@@ -125,18 +126,19 @@ def draw(data: S2Data) -> Figure:
 
     Examples
     --------
-    >>> [ax.get_title().split(" (")[0] for ax in draw(prepare(cache_dir=None)).axes][:2]
-    ['two-petal', 'full']
+    >>> [ax.get_title().split("\n")[0] for ax in draw(prepare(cache_dir=None)).axes][:2]
+    ['two-petal', 'full (shipped), 6,750 it.']
     """
     with style.figure_style():
         fig = Figure(figsize=(style.DOUBLE_COLUMN, 3.8))
-        gs = fig.add_gridspec(len(TARGETS), 1 + len(CONFIGS), wspace=0.15, hspace=0.3, left=0.02, right=0.98,
-                              bottom=0.03, top=0.9)
+        gs = fig.add_gridspec(len(TARGETS), 1 + len(CONFIGS), wspace=0.15, hspace=0.45, left=0.02, right=0.98,
+                              bottom=0.03, top=0.86)
         for r, target in enumerate(TARGETS):
             shipped = data.shipped[target]
             ax = fig.add_subplot(gs[r, 0])
             panel_target(ax, shipped)
-            ax.set_title(f"{target.replace('_', '-')} (teacher {shipped.summary['teacher_final']:.3f} m)")
+            # two-line titles: five columns of a double-column figure leave no room for one line each
+            ax.set_title(f"{target.replace('_', '-')}\nteacher {shipped.summary['teacher_final']:.3f} m")
             for c, (net, label, _, _) in enumerate(CONFIGS, start=1):
                 ax = fig.add_subplot(gs[r, c])
                 runs = data.runs(target, net)
@@ -144,11 +146,11 @@ def draw(data: S2Data) -> Figure:
                     panel_missing(ax, shipped, label, data.missing.get(f"{target}/{net}", ""))
                     continue
                 panel_path(ax, runs, net)
-                ax.set_title(f"{label}: {runs.summary[f'{net}_final']:.3f} m",
+                ax.set_title(f"{label}\n{runs.summary[f'{net}_final']:.3f} m",
                              color=NETWORK_COLORS.get(net, "k"))
             if r == 0:
-                style.panel_label(fig.axes[0], "A", x=0.0, y=1.12)
-        style.panel_label(fig.axes[1 + len(CONFIGS)], "B", x=0.0, y=1.12)
+                style.panel_label(fig.axes[0], "A", x=0.0, y=1.22)
+        style.panel_label(fig.axes[1 + len(CONFIGS)], "B", x=0.0, y=1.22)
         fig.suptitle("Auxiliary-loss ablation: final soft-policy paths (median of 5 initialisation seeds)",
                      fontsize=7)
     return fig

@@ -338,6 +338,31 @@ def test_a_figure_whose_runs_are_missing_names_the_command(tmp_path):
     assert "ratio" not in table["butterfly", "soft"]["movement"] and "teacher" not in table["butterfly", "soft"]["final"]
 
 
+def test_a_partial_transfer_figure_draws_the_networks_that_ran(tmp_path, caplog):
+    """Figure S2 reads a file that networks join one target at a time: one network without its
+    butterfly runs must not take the others' butterfly panels with it."""
+    from figures import fig6_transfer
+    from figures.paths import MissingInput
+
+    nets = {"teacher": _teacher(), "student": _student()}
+    both = tr.run_transfer(nets, targets=["two_petal"], variants=["soft"], seeds=[0],
+                           config=tr.TransferConfig(steps=1), progress=False)
+    butterfly = tr.run_transfer(nets, targets=["butterfly"], variants=["soft"], seeds=[0],
+                                config=tr.TransferConfig(steps=1), progress=False).sel(network=["student"])
+    path = tr.save_transfer(tr.merge_transfer(both, butterfly), tmp_path / "part.nc")
+    with pytest.raises(MissingInput, match="--networks teacher --targets butterfly"):
+        fig6_transfer.load_transfer_figure("t", "butterfly", "soft", cache_dir=None, path=path)
+    with caplog.at_level("WARNING", logger="figures.fig6_transfer"):
+        data = fig6_transfer.load_transfer_figure("t", "butterfly", "soft", cache_dir=tmp_path, path=path, partial=True)
+    assert data.networks == ["student"] and data.loss.shape[0] == 1 and "teacher" in caplog.text
+    again = fig6_transfer.load_transfer_figure("t", "butterfly", "soft", cache_dir=tmp_path, path=path, partial=True)
+    assert again.networks == ["student"]  # the partial cache entry, not a full one
+    assert fig6_transfer.load_transfer_figure("t", "two_petal", "soft", cache_dir=tmp_path, path=path,
+                                              partial=True).networks == ["teacher", "student"]
+    with pytest.raises(MissingInput, match="--networks teacher student --targets two_petal --variants hard"):
+        fig6_transfer.load_transfer_figure("t", "two_petal", "hard", cache_dir=None, path=path, partial=True)
+
+
 def test_merged_results_keep_network_names_longer_than_a_loaded_files(tmp_path):
     """A loaded file's string coordinate carries its width in its encoding; saving a merge with a
     longer name under it truncated 'no-diayn-no-exc' to 'no-diayn-n'."""
