@@ -7,7 +7,15 @@ import pytest
 
 from cabra_models.networks.student import StudentConfig
 from cabra_models.persistence.zoo import ABLATIONS_DIR, STUDENT_DIR, student_seeds
-from cabra_models.training.recipes import ABLATIONS, DEPARTURES, HEADLINE, recipe, recipe_names
+from cabra_models.training.recipes import (
+    ABLATIONS,
+    DEPARTURES,
+    FINE_TUNES,
+    HEADLINE,
+    recipe,
+    recipe_names,
+    train_config,
+)
 from cabra_models.training.student import StudentTrainConfig
 
 SHIPPED = {"headline": STUDENT_DIR, **{name: ABLATIONS_DIR / name for name in ABLATIONS}}
@@ -47,3 +55,25 @@ def test_an_unknown_recipe_is_refused_with_the_known_ones():
     with pytest.raises(KeyError, match="headline"):
         recipe("no-such-recipe")
     assert recipe_names()[0] == "headline"
+
+
+def test_a_fine_tune_starts_from_the_shipped_students_weights_wherever_the_package_lives():
+    """``per-trial-kl`` is the headline model with the paper's per-trial KL, on a constant 1e-4, and
+    begins at the shipped weights; its config names them by a token, so its sweep folder is the
+    same on every machine."""
+    import torch
+
+    from cabra_models.persistence.zoo import load_student
+    from cabra_models.training.student import StudentJob
+
+    want = recipe("per-trial-kl")
+    headline = recipe("headline")
+    assert {k for k in want["model"] if want["model"][k] != headline["model"][k]} == {"kl_z_over"}
+    assert want["model"]["kl_z_over"] == "trial" and set(FINE_TUNES) <= set(recipe_names())
+    schedule = train_config(want, seed=0)
+    assert schedule.init_from == str(STUDENT_DIR) and want["train"]["init_from"] == "shipped"
+    assert {schedule.lr_at(i) for i in (0, 500, schedule.iterations - 1)} == {1e-4}
+    start = StudentJob(StudentConfig(**want["model"]), schedule, {"train": {}}).build(seed=3)
+    for (name, a), b in zip(load_student(STUDENT_DIR).state_dict().items(), start.state_dict().values()):
+        assert torch.equal(a, b), name
+    assert train_config(headline, seed=1).init_from is None

@@ -13,7 +13,7 @@ __all__ = ["add_parsers", "COMMANDS"]
 def add_parsers(sub, common: argparse.ArgumentParser) -> None:
     p = sub.add_parser("sweep", help="train recipes x seeds as independent jobs on dask.distributed", parents=[common])
     p.add_argument("--recipes", nargs="+", required=True,
-                   help="'headline' (the shipped student's recipe) and/or ablation names (cabra_models.training.recipes)")
+                   help="'headline' (the shipped student's recipe), ablation and fine-tune names (cabra_models.training.recipes)")
     p.add_argument("--seeds", nargs="+", type=int, default=[0])
     p.add_argument("--root", type=Path, required=True, help="sweep folder (one subfolder per job)")
     p.add_argument("--engine", choices=("local", "none"), default="local",

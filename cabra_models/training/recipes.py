@@ -14,6 +14,13 @@ and, where it says so, the schedule changed:
 - ``one-adapter``: K = 1, one code for both segments (no phase mask, no DIAYN, no KL_z), short schedule;
 - ``no-adapters``: no adapter bank; the decoder loss may train the recurrence; no DIAYN, short schedule.
 
+A **fine-tune** (:data:`FINE_TUNES`) starts from the shipped student's weights instead of a fresh
+initialisation and trains a changed model on its own schedule:
+
+- ``per-trial-kl``: the paper's per-trial KL_z to the uniform prior in place of the batch KL, 1,000
+  iterations at a constant 1e-4, the last weights taken (no selection): the experiment that asks
+  whether the batch KL is why each task keeps its own retraction code.
+
 :func:`jobs` turns recipes and seeds into :class:`~cabra_models.training.sweep.Job` s for
 :func:`~cabra_models.training.sweep.run_sweep`; ``tests/test_recipes.py`` holds every shipped model's
 stored config against its recipe.
@@ -22,6 +29,8 @@ Example
 -------
 >>> sorted(ABLATIONS)
 ['no-adapters', 'no-diayn', 'no-diayn-no-exc', 'one-adapter', 'short-schedule']
+>>> recipe("per-trial-kl")["model"]["kl_z_over"], recipe("per-trial-kl")["train"]["init_from"]
+('trial', 'shipped')
 >>> recipe("headline")["model"]["diayn"], recipe("no-diayn")["model"]["diayn"]
 (1.0, 0.0)
 >>> recipe("headline")["train"]["iterations"], recipe("no-diayn")["train"]["iterations"]
@@ -41,11 +50,11 @@ from cabra_models.persistence.demonstrations import (
     load_demonstrations,
     save_demonstrations,
 )
-from cabra_models.persistence.zoo import load_student_checkpoint, load_teacher
+from cabra_models.persistence.zoo import STUDENT_DIR, load_student_checkpoint, load_teacher
 from cabra_models.training.student import StudentTrainConfig, train_student
 from cabra_models.training.sweep import Job
 
-__all__ = ["ABLATIONS", "DEPARTURES", "HEADLINE", "SHORT_SCHEDULE", "jobs", "recipe", "recipe_names", "train_student_job"]
+__all__ = ["ABLATIONS", "DEPARTURES", "FINE_TUNES", "HEADLINE", "SHIPPED", "SHORT_SCHEDULE", "jobs", "recipe", "recipe_names", "train_config", "train_student_job"]
 
 #: where the headline recipe departs from the paper's student: field -> (ours, the paper's, the
 #: measured reason). ``StudentConfig``'s defaults are the paper's but for ``normalize_inputs``
@@ -104,9 +113,21 @@ ABLATIONS: dict[str, tuple[dict, dict]] = {
 }
 
 
+#: ``init_from`` of a recipe that starts from the shipped student (``data/student``, wherever the
+#: package is installed); a token, so that a job's config, and its folder name, are the same on every machine
+SHIPPED = "shipped"
+
+#: fine-tune -> (model-config changes from the headline recipe, its schedule), from the shipped weights
+FINE_TUNES: dict[str, tuple[dict, dict]] = {
+    "per-trial-kl": ({"kl_z_over": "trial"},
+                     {"iterations": 1000, "lr": 1e-4, "lr_final": 1e-4, "warm_iterations": 0,
+                      "anneal_iterations": None, "snapshot_every": 250, "init_from": SHIPPED}),
+}
+
+
 def recipe_names() -> list[str]:
-    """``"headline"`` and every ablation's name."""
-    return ["headline", *sorted(ABLATIONS)]
+    """``"headline"``, every ablation's name and every fine-tune's."""
+    return ["headline", *sorted(ABLATIONS), *sorted(FINE_TUNES)]
 
 
 def recipe(name: str) -> dict:
@@ -116,6 +137,8 @@ def recipe(name: str) -> dict:
         model, train = {}, {}
     elif name in ABLATIONS:
         model, train = ABLATIONS[name]
+    elif name in FINE_TUNES:
+        model, train = FINE_TUNES[name]
     else:
         raise KeyError(f"unknown recipe {name!r}; expected one of {recipe_names()}")
     model_cfg = StudentConfig(**{**HEADLINE["model"], **model})
@@ -130,11 +153,19 @@ def jobs(names, seeds=(0,)) -> list[Job]:
             for name in names for seed in seeds]
 
 
+def train_config(config: dict, seed: int) -> StudentTrainConfig:
+    """A job's schedule: ``config["train"]`` with ``seed``, and :data:`SHIPPED` as the shipped student's folder."""
+    train = StudentTrainConfig(**{**config.get("train", {}), "seed": seed})
+    if train.init_from == SHIPPED:
+        train = dataclasses.replace(train, init_from=str(STUDENT_DIR))
+    return train
+
+
 def train_student_job(config: dict, seed: int, folder: Path) -> dict:
     """Train a student (``config["model"]``, ``config["train"]`` dicts of config fields; the
     shipped teacher's demonstrations) with ``seed`` in ``folder``, resuming its checkpoint, and
     return its final held-out evaluation: ``mean``, ``worst`` and ``hand_l1_<task>``."""
-    train = StudentTrainConfig(**{**config.get("train", {}), "seed": seed})
+    train = train_config(config, seed)
     resume = (folder / "checkpoint.pt").exists()
     if resume and not (folder / "demonstrations.pt").exists():
         # a checkpoint kept without its 26 MB of demonstrations (committed to resume elsewhere): a
