@@ -38,7 +38,7 @@ stop the others.
 Examples
 --------
 >>> [spec.name for spec in FIGURES]
-['fig1', 'fig2', 'fig3', 'fig4', 'fig5', 'fig6', 'figS1', 'figS2', 'figS3', 'figS4', 'seeds']
+['fig1', 'fig2', 'fig3', 'fig4', 'fig5', 'fig6', 'figS1', 'figS2', 'figS3', 'figS4', 'seeds', 'over_training']
 >>> select(["fig1"])[0].title
 'Adapter banks as thalamocortical loops'
 
@@ -124,6 +124,7 @@ FIGURES: tuple[FigureSpec, ...] = (
     # after the figures whose numbers it repeats per seed: the shipped seed's come from their caches
     FigureSpec("seeds", "figures.seeds_spread", "Headline numbers over training seeds", fast=False,
                after=("fig3", "fig4", "fig5"), cost=15),
+    FigureSpec("over_training", "figures.over_training", "Tracking against transfer over training"),
 )
 
 

@@ -30,6 +30,7 @@ from cabra_models.persistence.zoo import DATA_DIR
 __all__ = [
     "ABLATION_TRANSFER_FILE",
     "COMMAND",
+    "OVER_TRAINING_FILE",
     "SEED_TRANSFER_FILE",
     "TRANSFER_DIR",
     "TRANSFER_FILE",
@@ -51,6 +52,8 @@ TRANSFER_FILE = TRANSFER_DIR / "transfer.nc"
 ABLATION_TRANSFER_FILE = TRANSFER_DIR / "ablations.nc"
 #: the shipped student's extra training seeds' runs (network = seed<N>)
 SEED_TRANSFER_FILE = TRANSFER_DIR / "student_seeds.nc"
+#: the headline seeds' weight snapshots taken during training (networks ``seed<N>@<iteration>``)
+OVER_TRAINING_FILE = TRANSFER_DIR / "over_training.nc"
 #: the command that makes :data:`TRANSFER_FILE`
 COMMAND = "python -m cabra_models transfer --out data/transfer/transfer.nc"
 
