@@ -217,6 +217,23 @@ def test_a_second_training_into_one_run_folder_is_refused(tmp_path):
     assert not (folder / "checkpoint.pt").exists() and not (folder / "demonstrations.pt").exists()
 
 
+def test_a_sweep_job_may_train_into_the_folder_it_holds(tmp_path):
+    """A sweep job holds its folder's lock, waiting for it, and the training it runs takes the same
+    lock, refusing to wait: one process, one re-entrant lock. filelock 4 refused the second with
+    'Singleton lock instances cannot be initialized with differing arguments', failing every
+    training sweep job before its first iteration."""
+    from cabra_models.persistence.run_lock import run_lock
+
+    with run_lock(tmp_path, "sweep job", wait=True), run_lock(tmp_path, "student training"):
+        other = _run(f"""
+            from cabra_models.persistence.run_lock import run_lock
+            run_lock({str(tmp_path)!r}, "x").__enter__()
+        """)
+    assert other.returncode != 0 and "another process is writing into this run folder" in other.stderr
+    with run_lock(tmp_path, "again"):  # released by both
+        pass
+
+
 def test_a_sweep_started_twice_on_one_root_runs_each_job_once(tmp_path):
     code = f"""
         from cabra_models.training.sweep import Job, run_sweep

@@ -43,9 +43,12 @@ def run_lock(folder: str | Path, what: str, *, wait: bool = False) -> Iterator[N
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    lock = FileLock(str(folder / LOCK_NAME), timeout=-1 if wait else 0, thread_local=False, is_singleton=True)
+    # one lock object per file in a process (re-entrant); the wait is the acquisition's, not the
+    # object's: filelock 4 (4.7 measured) refuses a second FileLock of one file built with another timeout,
+    # which a sweep job (waiting) and the training it runs (not) would be
+    lock = FileLock(str(folder / LOCK_NAME), thread_local=False, is_singleton=True)
     try:
-        lock.acquire()
+        lock.acquire(timeout=-1 if wait else 0)
     except Timeout:
         raise RunInUse(f"another process is writing into this run folder: {folder} ({what}; lock "
                        f"{folder / LOCK_NAME} held). Wait for it to finish, or choose another folder") from None
