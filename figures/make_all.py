@@ -23,7 +23,6 @@ import argparse
 import html
 import logging
 import multiprocessing
-import os
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -31,7 +30,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 from tqdm.contrib.logging import logging_redirect_tqdm
 
@@ -40,7 +38,7 @@ from figures import style
 from figures.caption import caption_html
 from figures.numbers import Number, build_report, format_spread, format_value, write_report
 from figures.paths import CACHE_DIR, OUT_DIR, MissingInput
-from figures.registry import FIGURES, FigureSpec, select, usable_cores
+from figures.registry import FIGURES, FigureSpec, one_thread_process, select, usable_cores
 
 __all__ = ["Outcome", "caption_html", "default_jobs", "main", "render", "render_all", "timing_table",
            "write_gallery", "write_thumbnails"]
@@ -202,15 +200,6 @@ def default_jobs() -> int:
     return usable_cores()
 
 
-def _one_thread_worker(level: int) -> None:
-    """A figure process: one thread for BLAS and torch (two processes of two threads each on two
-    cores run far slower than two of one), logging as the parent does."""
-    os.environ.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
-    threadpool_limits(limits=1)  # BLAS libraries already loaded; torch reads the variables above
-    logging.basicConfig(level=level, format="%(levelname)s %(message)s")
-    logging.getLogger("figures").setLevel(level)
-
-
 def _render_in_processes(specs: Sequence[FigureSpec], jobs: int, bar, render_args: tuple) -> list[Outcome]:
     """Render ``specs`` in ``jobs`` processes of one thread each: the most expensive ready figure
     first, a figure ready once the figures it comes ``after`` are done."""
@@ -218,7 +207,7 @@ def _render_in_processes(specs: Sequence[FigureSpec], jobs: int, bar, render_arg
     todo = sorted(specs, key=lambda spec: -spec.cost)
     done: dict[str, Outcome] = {}
     context = multiprocessing.get_context("spawn")  # no torch state forked into the workers
-    with ProcessPoolExecutor(jobs, mp_context=context, initializer=_one_thread_worker,
+    with ProcessPoolExecutor(jobs, mp_context=context, initializer=one_thread_process,
                              initargs=(logging.getLogger("figures").getEffectiveLevel(),)) as pool:
         running: dict[Any, FigureSpec] = {}
         while todo or running:

@@ -56,12 +56,13 @@ True
 from __future__ import annotations
 
 import importlib
+import logging
 import os
 from dataclasses import dataclass
 from types import ModuleType
 from typing import Iterable, Sequence
 
-__all__ = ["FIGURES", "FigureSpec", "select", "usable_cores"]
+__all__ = ["FIGURES", "FigureSpec", "one_thread_process", "select", "usable_cores"]
 
 
 @dataclass(frozen=True)
@@ -140,6 +141,17 @@ def usable_cores() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not on Linux
         return max(1, os.cpu_count() or 1)
+
+
+def one_thread_process(level: int) -> None:
+    """Initialise a worker process of figure work: one thread for BLAS and torch (two processes of
+    two threads each on two cores run far slower than two of one), logging at ``level`` as the parent."""
+    from threadpoolctl import threadpool_limits
+
+    os.environ.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+    threadpool_limits(limits=1)  # BLAS libraries already loaded; torch reads the variables above
+    logging.basicConfig(level=level, format="%(levelname)s %(message)s")
+    logging.getLogger("figures").setLevel(level)
 
 
 def select(names: Iterable[str] | None = None, registry: Sequence[FigureSpec] = FIGURES,

@@ -34,6 +34,8 @@ from __future__ import annotations
 import importlib
 import logging
 import math
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,6 +48,7 @@ from cabra_models.experiments.transfer.results import SEED_TRANSFER_FILE
 from figures import style
 from figures.numbers import Number, load_paper_numbers
 from figures.paths import CACHE_DIR, DATA_DIR, require
+from figures.registry import FIGURES, one_thread_process, usable_cores
 
 __all__ = ["HEADLINES", "SEED_TRANSFER_FILE", "Headline", "draw", "numbers", "prepare", "seed_values"]
 
@@ -139,7 +142,30 @@ def _transfer_numbers(seed: int, shipped_seed: int, summaries: tuple[dict, dict 
     return out
 
 
-def seed_values(seeds: dict[int, Path], cache_dir: Path | None = CACHE_DIR, refresh: bool = False) -> xr.Dataset:
+def _all_figure_numbers(seeds: dict[int, Path], cache_dir: Path | None, refresh: bool, jobs: int,
+                        compute=None) -> dict[tuple[int, str], dict[str, float]]:
+    """(seed, figure) -> ``compute(figure, folder, cache_dir, refresh)`` (default
+    :func:`_figure_numbers`), in ``jobs`` processes of one thread each (the costliest figures first)
+    when ``jobs > 1``, else here one after another."""
+    compute = compute or _figure_numbers
+    cost = {spec.name: spec.cost for spec in FIGURES}
+    work = sorted(((seed, figure) for seed in seeds for figure in _MODULES), key=lambda k: -cost.get(k[1], 0.0))
+    if jobs <= 1 or len(work) <= 1:
+        out = {}
+        for seed, figure in work:
+            log.info("seeds: Figure %s numbers of training seed %d", figure[3:], seed)
+            out[seed, figure] = compute(figure, Path(seeds[seed]), cache_dir, refresh)
+        return out
+    level = logging.getLogger("figures").getEffectiveLevel()
+    log.info("seeds: Figures 3, 4 and 5 of %d training seeds in %d processes", len(seeds), min(jobs, len(work)))
+    with ProcessPoolExecutor(min(jobs, len(work)), mp_context=multiprocessing.get_context("spawn"),
+                             initializer=one_thread_process, initargs=(level,)) as pool:
+        futures = {key: pool.submit(compute, key[1], Path(seeds[key[0]]), cache_dir, refresh) for key in work}
+        return {key: future.result() for key, future in futures.items()}
+
+
+def seed_values(seeds: dict[int, Path], cache_dir: Path | None = CACHE_DIR, refresh: bool = False,
+                jobs: int = 1, compute=None) -> xr.Dataset:
     """Every headline number (and its teacher counterpart) for each training seed: a Dataset of
     ``value`` (number, seed), NaN where a seed lacks it (transfer not run).
 
@@ -147,6 +173,12 @@ def seed_values(seeds: dict[int, Path], cache_dir: Path | None = CACHE_DIR, refr
     ----------
     seeds : dict
         Training seed -> folder of its shipped student (:func:`cabra_models.persistence.zoo.student_seeds`).
+    jobs : int
+        Processes for the figures' computations (each figure of each seed is independent, and its
+        cache entry its own); 1 computes them here. The numbers do not depend on it.
+    compute : callable, optional
+        ``(figure, folder, cache_dir, refresh) -> {number id: value}``, a module-level function
+        (it is sent to the processes); default: the figure's own ``prepare`` and ``numbers``.
     """
     from cabra_models.persistence.zoo import STUDENT_DIR, shipped_info
 
@@ -154,11 +186,11 @@ def seed_values(seeds: dict[int, Path], cache_dir: Path | None = CACHE_DIR, refr
     ids = [h.id for h in HEADLINES] + [h.teacher_id for h in HEADLINES if h.teacher_id]
     value = np.full((len(ids), len(seeds)), np.nan)
     summaries = _transfer_summaries()  # read once for all seeds
-    for j, (seed, folder) in enumerate(seeds.items()):
+    computed = _all_figure_numbers(seeds, cache_dir, refresh, jobs, compute)
+    for j, seed in enumerate(seeds):
         found: dict[str, float] = {}
         for figure in _MODULES:
-            log.info("seeds: Figure %s numbers of training seed %d", figure[3:], seed)
-            found.update(_figure_numbers(figure, Path(folder), cache_dir, refresh))
+            found.update(computed[seed, figure])
         found.update(_transfer_numbers(seed, shipped_seed, summaries))
         value[:, j] = [found.get(i, np.nan) for i in ids]
     return xr.Dataset({"value": (("number", "seed"), value)},
@@ -175,10 +207,11 @@ def _shown(folder: Path) -> str:
 
 def prepare(cache_dir: Path | None = CACHE_DIR, refresh: bool = False) -> xr.Dataset:
     """The headline numbers of every shipped training seed (each figure's computation cached as that
-    figure caches it, so the shipped seed's come from the figures' own caches)."""
+    figure caches it, so the shipped seed's come from the figures' own caches), the seeds' figures
+    side by side on the usable cores."""
     from cabra_models.persistence.zoo import student_seeds
 
-    return seed_values(student_seeds(), cache_dir, refresh)
+    return seed_values(student_seeds(), cache_dir, refresh, jobs=usable_cores())
 
 
 # ---------------------------------------------------------------- panels

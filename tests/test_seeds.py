@@ -70,16 +70,17 @@ def test_the_shipped_seed_transfer_numbers_are_the_figures_numbers(tmp_path):
             assert mine[key] == pytest.approx(theirs[key], rel=1e-6)  # float32 means (summarise) vs float64
 
 
-def test_seed_values_gathers_each_seed_and_leaves_missing_transfer_nan(monkeypatch, tmp_path):
-    def fake_numbers(figure, folder, cache_dir, refresh):
-        seed = 0 if folder == STUDENT_DIR else int(folder.name[4:])
-        return {h.id: 10.0 * seed + i for i, h in enumerate(seeds_spread.HEADLINES) if h.figure == figure}
+def fake_numbers(figure, folder, cache_dir, refresh):
+    """A stand-in for the figures' numbers of one training seed (module level: processes get it)."""
+    seed = 0 if folder == STUDENT_DIR else int(folder.name[4:])
+    return {h.id: 10.0 * seed + i for i, h in enumerate(seeds_spread.HEADLINES) if h.figure == figure}
 
-    monkeypatch.setattr(seeds_spread, "_figure_numbers", fake_numbers)
+
+def test_seed_values_gathers_each_seed_and_leaves_missing_transfer_nan(monkeypatch, tmp_path):
     monkeypatch.setattr(seeds_spread, "SEED_TRANSFER_FILE", tmp_path / "none.nc")
     _fake_seed(tmp_path / "seed1", 1)
     seeds = {0: STUDENT_DIR, 1: tmp_path / "seed1"}
-    ds = seeds_spread.seed_values(seeds, cache_dir=None)
+    ds = seeds_spread.seed_values(seeds, cache_dir=None, compute=fake_numbers)
     assert ds["value"].dims == ("number", "seed") and ds["seed"].values.tolist() == [0, 1]
     v = ds["value"].sel(number="fig3_hand_l1_mean")
     assert v.values.tolist() == [0.0, 10.0]
@@ -88,7 +89,8 @@ def test_seed_values_gathers_each_seed_and_leaves_missing_transfer_nan(monkeypat
     nums = {n.spread_of: n for n in seeds_spread.numbers(ds)}
     assert nums["fig3_hand_l1_mean"].values == (0.0, 10.0)
     assert nums["fig6_twopetal_soft_student_final"].n == 1
-    assert seeds_spread.seed_values(seeds, cache_dir=None)["value"].equals(ds["value"])  # deterministic
+    # the same numbers when each seed's figures run in processes of their own
+    assert seeds_spread.seed_values(seeds, cache_dir=None, compute=fake_numbers, jobs=2)["value"].equals(ds["value"])
 
 
 def test_the_seeds_figure_draws_a_panel_per_headline():
