@@ -71,7 +71,7 @@ def test_a_fine_tune_starts_from_the_shipped_students_weights_wherever_the_packa
     assert {k for k in want["model"] if want["model"][k] != headline["model"][k]} == {"kl_z_over"}
     assert want["model"]["kl_z_over"] == "trial" and set(FINE_TUNES) <= set(recipe_names())
     schedule = train_config(want, seed=0)
-    assert schedule.init_from == str(STUDENT_DIR) and want["train"]["init_from"] == "shipped"
+    assert schedule.init_from == want["train"]["init_from"] == "shipped"  # StudentJob reads it as data/student
     assert {schedule.lr_at(i) for i in (0, 500, schedule.iterations - 1)} == {1e-4}
     start = StudentJob(StudentConfig(**want["model"]), schedule, {"train": {}}).build(seed=3)
     for (name, a), b in zip(load_student(STUDENT_DIR).state_dict().items(), start.state_dict().values()):

@@ -50,8 +50,8 @@ from cabra_models.persistence.demonstrations import (
     load_demonstrations,
     save_demonstrations,
 )
-from cabra_models.persistence.zoo import STUDENT_DIR, load_student_checkpoint, load_teacher
-from cabra_models.training.student import StudentTrainConfig, train_student
+from cabra_models.persistence.zoo import load_student_checkpoint, load_teacher
+from cabra_models.training.student import SHIPPED, StudentTrainConfig, train_student
 from cabra_models.training.sweep import Job
 
 __all__ = ["ABLATIONS", "DEPARTURES", "FINE_TUNES", "HEADLINE", "SHIPPED", "SHORT_SCHEDULE", "jobs", "recipe", "recipe_names", "train_config", "train_student_job"]
@@ -113,15 +113,11 @@ ABLATIONS: dict[str, tuple[dict, dict]] = {
 }
 
 
-#: ``init_from`` of a recipe that starts from the shipped student (``data/student``, wherever the
-#: package is installed); a token, so that a job's config, and its folder name, are the same on every machine
-SHIPPED = "shipped"
-
 #: fine-tune -> (model-config changes from the headline recipe, its schedule), from the shipped weights
 FINE_TUNES: dict[str, tuple[dict, dict]] = {
     "per-trial-kl": ({"kl_z_over": "trial"},
                      {"iterations": 1000, "lr": 1e-4, "lr_final": 1e-4, "warm_iterations": 0,
-                      "anneal_iterations": None, "snapshot_every": 250, "init_from": SHIPPED}),
+                      "anneal_iterations": None, "snapshot_every": 250, "init_from": SHIPPED}),  # SHIPPED: data/student
 }
 
 
@@ -154,11 +150,8 @@ def jobs(names, seeds=(0,)) -> list[Job]:
 
 
 def train_config(config: dict, seed: int) -> StudentTrainConfig:
-    """A job's schedule: ``config["train"]`` with ``seed``, and :data:`SHIPPED` as the shipped student's folder."""
-    train = StudentTrainConfig(**{**config.get("train", {}), "seed": seed})
-    if train.init_from == SHIPPED:
-        train = dataclasses.replace(train, init_from=str(STUDENT_DIR))
-    return train
+    """A job's schedule: ``config["train"]`` with ``seed``."""
+    return StudentTrainConfig(**{**config.get("train", {}), "seed": seed})
 
 
 def train_student_job(config: dict, seed: int, folder: Path) -> dict:

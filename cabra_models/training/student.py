@@ -38,7 +38,7 @@ from cabra_models.persistence.demonstrations import (
     save_demonstrations,
 )
 from cabra_models.persistence.run_lock import run_lock
-from cabra_models.persistence.zoo import load_student, load_student_checkpoint
+from cabra_models.persistence.zoo import STUDENT_DIR, load_student, load_student_checkpoint
 from cabra_models.runtime import rng_preserved, seeded
 from cabra_models.training.loop import (
     JobBase,
@@ -48,9 +48,12 @@ from cabra_models.training.loop import (
     resumed_configs,
 )
 
-__all__ = ["StudentTrainConfig", "train_student"]
+__all__ = ["SHIPPED", "StudentTrainConfig", "train_student"]
 
 KIND = "student"
+#: ``init_from`` for the shipped student (``data/student``, wherever the package is installed): a
+#: token rather than a path, so that a fine-tune's config, and its sweep folder, are one on every machine
+SHIPPED = "shipped"
 #: fields that student checkpoints written before the loops were one carried over from the teacher's
 #: schedule, always at these values; they are dropped when such a checkpoint is read
 _LEGACY_FIELDS = {"curriculum": 0.0, "task_weights": {}, "tasks_per_step": 1}
@@ -66,7 +69,7 @@ class StudentTrainConfig(TrainConfig):
     demo_repeats: int = 1  # training demonstrations per direction
     demo_noise: bool = False  # teacher noise in the training demonstrations
     demo_seed: int = 0
-    init_from: str | None = None  # start from these weights: a shipped student's folder or a training checkpoint
+    init_from: str | None = None  # start from these weights: a shipped student's folder, a training checkpoint or SHIPPED
 
     @classmethod
     def from_stored(cls, stored: dict) -> "StudentTrainConfig":
@@ -120,7 +123,8 @@ class StudentJob(JobBase):
         with seeded(seed):  # parameter initialisation only; the caller's generator is left alone
             student = Student(self.model_config)
         if self.train_config.init_from:  # fine-tuning: the weights (and input statistics) of another student
-            source = Path(self.train_config.init_from)
+            init = self.train_config.init_from
+            source = STUDENT_DIR if init == SHIPPED else Path(init)
             start = load_student(source) if source.is_dir() else load_student_checkpoint(source)
             try:
                 student.load_state_dict(start.state_dict())
