@@ -17,8 +17,10 @@ A figure module's docstring is written like this (numpydoc's underlined headings
     - Reach direction 0, ...
 
 :func:`caption_blocks` turns it into blocks: the lead (the first paragraph), headings, lists (lines
-that start with ``-``), panel entries (a short unindented line, then indented text) and plain
-paragraphs. :func:`caption_html` and :func:`caption_markdown` write those blocks.
+that start with ``-``), panel entries (a short unindented line, then indented text), plain
+paragraphs and literal blocks (indented lines after a paragraph ending in ``::``, such as the
+command that makes a figure's input). :func:`caption_html` and :func:`caption_markdown` write
+those blocks.
 
 Examples
 --------
@@ -35,11 +37,21 @@ Examples
 #### Choices
 <BLANKLINE>
 - one
+>>> print(caption_markdown("Title.\\n\\nMade by::\\n\\n    make it\\n        --now\\n"))
+**Title.**
+<BLANKLINE>
+Made by:
+<BLANKLINE>
+```bash
+make it
+    --now
+```
 """
 from __future__ import annotations
 
 import html
 import re
+import textwrap
 from typing import Any
 
 __all__ = ["caption_blocks", "caption_html", "caption_markdown"]
@@ -80,13 +92,33 @@ def _entries(lines: list[str]) -> list[Block]:
     return blocks
 
 
+def _end_literal_marker(block: Block) -> Block:
+    """``block`` with its closing ``::`` written as the ``:`` it reads as."""
+    kind, value = block
+    if kind == "entry":
+        return kind, (value[0], value[1][:-1])
+    if kind == "list":
+        return kind, [*value[:-1], value[-1][:-1]]
+    return kind, value[:-1]
+
+
+def _text_of(block: Block) -> str:
+    kind, value = block
+    return value[1] if kind == "entry" else value[-1] if kind == "list" else value
+
+
 def caption_blocks(doc: str) -> list[Block]:
     """The blocks of a figure module's docstring, up to its Examples: ``("lead", text)``,
-    ``("heading", text)``, ``("list", [item, ...])``, ``("entry", (head, text))`` and
-    ``("paragraph", text)``, the text as written (reST literals kept)."""
+    ``("heading", text)``, ``("list", [item, ...])``, ``("entry", (head, text))``,
+    ``("paragraph", text)`` and ``("code", text)``, the text as written (reST literals kept)."""
     blocks: list[Block] = []
     for paragraph in (p for p in re.split(r"\n\s*\n", _without_examples(doc)) if p.strip()):
         lines = paragraph.split("\n")
+        literal = blocks and _text_of(blocks[-1]).endswith("::")
+        if literal and all(x.startswith(" ") or not x.strip() for x in lines):
+            blocks[-1] = _end_literal_marker(blocks[-1])
+            blocks.append(("code", textwrap.dedent(paragraph).strip("\n")))
+            continue
         if len(lines) >= 2 and lines[1].strip() and set(lines[1].strip()) <= {"-", "="}:
             blocks.append(("heading", lines[0].strip()))
             lines = lines[2:]
@@ -152,6 +184,8 @@ def caption_html(doc: str) -> str:
         elif kind == "entry":
             head, text = value
             out.append(f"<p><b>{_inline_html(head)}</b> {_inline_html(text)}</p>")
+        elif kind == "code":
+            out.append(f"<pre><code>{html.escape(value, quote=False)}</code></pre>")
         else:
             out.append(f"<p>{_inline_html(value)}</p>")
     return "\n".join(out)
@@ -175,6 +209,8 @@ def caption_markdown(doc: str) -> str:
                 out[-1] += "\n" + item
             else:
                 out.append(item)
+        elif kind == "code":
+            out.append(f"```bash\n{value}\n```")
         else:
             out.append(_inline_markdown(value))
     return "\n\n".join(out)

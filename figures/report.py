@@ -70,7 +70,7 @@ START, END = "<!-- glance:start -->", "<!-- glance:end -->"
 
 def _figure_title(name: str) -> str:
     m = re.fullmatch(r"fig(S?)(\d+)", name)
-    return f"Figure {m.group(1)}{m.group(2)}" if m else name.capitalize()
+    return f"Figure {m.group(1)}{m.group(2)}" if m else name.replace("_", " ").capitalize()
 
 
 def _spec(name: str) -> FigureSpec | None:
