@@ -126,7 +126,7 @@ def draw(data: S2Data) -> Figure:
 
     Examples
     --------
-    >>> [ax.get_title().split("\n")[0] for ax in draw(prepare(cache_dir=None)).axes][:2]
+    >>> [ax.get_title().splitlines()[0] for ax in draw(prepare(cache_dir=None)).axes][:2]
     ['two-petal', 'full (shipped), 6,750 it.']
     """
     with style.figure_style():

@@ -85,6 +85,13 @@ def _page_name(fig: str) -> str:
     return UNDRAWN_PAGE if fig == UNDRAWN else fig
 
 
+def _thumbnail(fig: str, alt: str) -> str:
+    """The figure's thumbnail as Markdown, or "" where none was rendered (``make_all --thumbnails
+    docs/figures`` writes them; a figure whose input is not shipped yet has none)."""
+    shown = fig != UNDRAWN and (DOCS / "figures" / f"{fig}_thumb.png").is_file()
+    return f"![{alt}](../figures/{fig}_thumb.png)" if shown else ""
+
+
 def _title(fig: str) -> str:
     if fig == UNDRAWN:
         return "The paper's numbers that no figure draws"
@@ -131,7 +138,7 @@ def results_index(rows: list[dict[str, Any]]) -> str:
            "| figure | | numbers | with a paper value |", "|---|---|---|---|"]
     for fig, group in groups.items():
         with_paper = sum(r["paper"] is not None for r in group)
-        thumb = f"![{fig}](../figures/{fig}_thumb.png)" if fig != UNDRAWN else ""
+        thumb = _thumbnail(fig, fig)
         out.append(f"| [{_title(fig)}]({_page_name(fig)}.md) | {thumb} | {len(group)} | {with_paper} |")
     out += ["", "```{toctree}", ":hidden:", ""] + [_page_name(fig) for fig in groups] + ["```", ""]
     return "\n".join(out)
@@ -185,8 +192,8 @@ def figure_page(fig: str, rows: list[dict[str, Any]], caption: str = "",
     """
     title = _title(fig)
     out = [f"# {title}", ""]
-    if fig != UNDRAWN:
-        out += [f"![{title}](../figures/{fig}_thumb.png)", ""]
+    if _thumbnail(fig, title):
+        out += [_thumbnail(fig, title), ""]
     if caption:
         out += ["## The figure", "", caption_markdown(caption).replace("\n#### ", "\n### "), ""]
     out += ["## Our numbers beside the paper's", "", _INTRO, ""]
