@@ -48,7 +48,7 @@ from __future__ import annotations
 import json
 import logging
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -83,12 +83,14 @@ _POINT = re.compile(r"^seed(\d+)@(\d+)$")
 class OverTraining:
     """Held-out tracking per seed (``tracking``: seed -> (iterations, mean hand L1)), the transfer
     points (``points``: dims ``point``, coords ``seed`` and ``iteration``, variables ``transfer``,
-    ``transfer_sd`` and ``heldout``, NaN where the run's history is not shipped), and the teacher's
-    final two-petal hand L1."""
+    ``transfer_sd`` and ``heldout``, NaN where the run's history is not shipped), the teacher's
+    final two-petal hand L1, and each shipped seed's held-out evaluation as it shipped (``shipped``:
+    seed -> {"iteration", "mean", "worst"})."""
 
     tracking: dict[int, tuple[np.ndarray, np.ndarray]]
     points: xr.Dataset
     teacher: float
+    shipped: dict[int, dict] = field(default_factory=dict)
 
     def spearman(self) -> tuple[float, int]:
         """Spearman's rho of transfer against tracking over the points with both, and their number."""
@@ -165,7 +167,9 @@ def prepare(cache_dir=None, refresh: bool = False) -> OverTraining:
     points = xr.Dataset({"transfer": ("point", [p[2] for p in pts]), "transfer_sd": ("point", [p[3] for p in pts]),
                          "heldout": ("point", heldout)},
                         coords={"seed": ("point", [p[0] for p in pts]), "iteration": ("point", [p[1] for p in pts])})
-    return OverTraining(tracking, points, _final(shipped, "teacher")[0])
+    evaluations = {seed: {"iteration": final_iterations[seed], "mean": shipped_info(folder)["evaluation"]["mean"],
+                          "worst": shipped_info(folder)["evaluation"]["worst"]} for seed, folder in folders.items()}
+    return OverTraining(tracking, points, _final(shipped, "teacher")[0], evaluations)
 
 
 def _color(seed: int):
@@ -220,14 +224,21 @@ def draw(data: OverTraining) -> Figure:
 
 
 def numbers(data: OverTraining) -> list[Number]:
-    """Each transfer point, and the rank correlation of transfer with tracking over them.
+    """Each shipped seed's held-out worst task against the tracking bar, each transfer point, and
+    the rank correlation of transfer with tracking over them.
 
     Examples
     --------
-    >>> [n.id for n in numbers(prepare())][0]
-    'over_training_seed0_it6750_transfer'
+    >>> [n.id for n in numbers(prepare())][:2]
+    ['over_training_seed0_heldout_worst', 'over_training_seed0_it6750_transfer']
     """
     out = []
+    for seed, ev in data.shipped.items():
+        meets = "meets" if ev["worst"] <= TRACKING_BAR else "does not meet"
+        out.append(Number(f"over_training_seed{seed}_heldout_worst", NAME,
+                          f"seed {seed}, as shipped (iteration {ev['iteration']:,}): held-out hand L1, worst task",
+                          ev["worst"], "m", note=f"{meets} the tracking bar (every task <= {TRACKING_BAR:g} m); "
+                                                 f"mean of the tasks {ev['mean']:.4f} m"))
     p = data.points
     for seed, iteration, t, sd, h in zip(p.seed.values, p.iteration.values, p["transfer"].values,
                                          p["transfer_sd"].values, p["heldout"].values):
