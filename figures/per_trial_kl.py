@@ -13,6 +13,9 @@ weights, the last weights taken), shipped as ``data/ablations/per-trial-kl``::
     python -m cabra_models transfer --networks student --variants soft --targets two_petal --append \
         --student data/ablations/per-trial-kl --student-name per-trial-kl --out data/transfer/ablations.nc
 
+It joins :data:`figures.registry.FIGURES` when the fine-tune ships: ``make_all`` holds every
+registered figure to render from what ships.
+
 Panels
 ------
 A

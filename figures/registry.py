@@ -38,7 +38,7 @@ stop the others.
 Examples
 --------
 >>> [spec.name for spec in FIGURES]
-['fig1', 'fig2', 'fig3', 'fig4', 'fig5', 'fig6', 'figS1', 'figS2', 'figS3', 'figS4', 'seeds', 'over_training', 'per_trial_kl']
+['fig1', 'fig2', 'fig3', 'fig4', 'fig5', 'fig6', 'figS1', 'figS2', 'figS3', 'figS4', 'seeds', 'over_training']
 >>> select(["fig1"])[0].title
 'Adapter banks as thalamocortical loops'
 
@@ -126,7 +126,6 @@ FIGURES: tuple[FigureSpec, ...] = (
     FigureSpec("seeds", "figures.seeds_spread", "Headline numbers over training seeds", fast=False,
                after=("fig3", "fig4", "fig5"), cost=15),
     FigureSpec("over_training", "figures.over_training", "Tracking against transfer over training"),
-    FigureSpec("per_trial_kl", "figures.per_trial_kl", "The paper's per-trial KL, restored by fine-tuning"),
 )
 
 
