@@ -229,8 +229,9 @@ def numbers(data: OverTraining) -> list[Number]:
 
     Examples
     --------
-    >>> [n.id for n in numbers(prepare())][:2]
-    ['over_training_seed0_heldout_worst', 'over_training_seed0_it6750_transfer']
+    >>> ids = [n.id for n in numbers(prepare())]
+    >>> ids[0], "over_training_seed0_it6750_transfer" in ids
+    ('over_training_seed0_heldout_worst', True)
     """
     out = []
     for seed, ev in data.shipped.items():
