@@ -153,7 +153,8 @@ def prepare(cache_dir=None, refresh: bool = False) -> OverTraining:
     shipped = load_transfer(require(TRANSFER_FILE, "python -m cabra_models transfer --out data/transfer/transfer.nc"))
     folders = student_seeds()
     tracking = {seed: _tracking(folder) for seed, folder in folders.items()}
-    final_iterations = {seed: int(shipped_info(folder)["iteration"]) for seed, folder in folders.items()}
+    infos = {seed: shipped_info(folder) for seed, folder in folders.items()}  # each config.json read once
+    final_iterations = {seed: int(info["iteration"]) for seed, info in infos.items()}
     over = load_transfer(OVER_TRAINING_FILE) if OVER_TRAINING_FILE.exists() else None
     extra = load_transfer(SEED_TRANSFER_FILE) if SEED_TRANSFER_FILE.exists() else None
     pts = transfer_points(over, shipped, extra, final_iterations)
@@ -167,8 +168,8 @@ def prepare(cache_dir=None, refresh: bool = False) -> OverTraining:
     points = xr.Dataset({"transfer": ("point", [p[2] for p in pts]), "transfer_sd": ("point", [p[3] for p in pts]),
                          "heldout": ("point", heldout)},
                         coords={"seed": ("point", [p[0] for p in pts]), "iteration": ("point", [p[1] for p in pts])})
-    evaluations = {seed: {"iteration": final_iterations[seed], "mean": shipped_info(folder)["evaluation"]["mean"],
-                          "worst": shipped_info(folder)["evaluation"]["worst"]} for seed, folder in folders.items()}
+    evaluations = {seed: {"iteration": final_iterations[seed], "mean": info["evaluation"]["mean"],
+                          "worst": info["evaluation"]["worst"]} for seed, info in infos.items()}
     return OverTraining(tracking, points, _final(shipped, "teacher")[0], evaluations)
 
 
